@@ -1,0 +1,143 @@
+"""Lumitexels (Eq. 1-3): the response of surface points to every LED of a rig, one LED at a time.
+
+Three implementations of one formula:
+
+* ``render_lumitexels_reference`` (``reference.py``): float64, a loop over points; the definition.
+* ``backend="numba"``: the fused float32 CPU kernel (``kernels.py``), for training and simulation.
+* ``backend="torch"``: the same formula as eager PyTorch on whatever device the caller picks
+  (CUDA on a GPU machine), chunked over points to bound memory.
+
+The object is turned by the turntable angle ``theta`` (the point and its frame rotate, camera and
+LEDs stay fixed). Output: ``(P, L)`` for grey ``rho_d (P,)``, ``(P, C, L)`` for ``rho_d (P, C)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lumimvs.render.kernels import PSI_COSINE, PSI_POWER, PSI_TABLE, lumitexel_kernel
+from lumimvs.render.points import SurfacePoints
+from lumimvs.render.reference import render_lumitexels_reference
+from lumimvs.rig.rig import Rig
+
+__all__ = ["render_lumitexels", "render_lumitexels_reference", "render_lumitexels_torch", "SurfacePoints"]
+
+
+def _f32(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+class _RigCache:
+    """Per-rig float32 LED arrays, built once (rigs are treated as immutable)."""
+
+    def __init__(self):
+        self._cache: dict[int, tuple] = {}
+
+    def get(self, rig: Rig):
+        key = id(rig.leds)
+        hit = self._cache.get(key)
+        if hit is None or hit[0] is not rig.leds:
+            prof = rig.leds.profile
+            mode = {"cosine": PSI_COSINE, "cosine_power": PSI_POWER, "table": PSI_TABLE}[prof.kind]
+            table = prof.resampled_on_cos() if mode == PSI_TABLE else np.zeros(2, np.float32)
+            hit = (rig.leds, rig.leds.soa(), mode, np.float32(prof.exponent), table)
+            self._cache[key] = hit
+        return hit[1:]
+
+
+_rig_cache = _RigCache()
+
+
+def render_lumitexels(points: SurfacePoints, rig: Rig, theta, *, backend: str = "numba",
+                      visibility=None, out: np.ndarray | None = None):
+    """Lumitexels of object-frame ``points`` at turntable angle(s) ``theta`` (scalar or ``(P,)``).
+
+    Args:
+        backend: ``"numba"`` (fast CPU, float32), ``"torch"`` (eager torch, CPU), or
+            ``"reference"`` (float64, slow).
+        visibility: optional ``(P, L)`` factor (0 = LED hidden from the point).
+        out: optional preallocated ``(P, C, L)`` float32 output (numba backend).
+
+    Returns:
+        float32 (float64 for the reference) ``(P, L)`` if ``rho_d`` is ``(P,)``, else ``(P, C, L)``.
+    """
+    grey = np.asarray(points.rho_d).ndim == 1
+    if backend == "reference":
+        res = render_lumitexels_reference(points, rig, theta, visibility)
+    elif backend == "torch":
+        res = render_lumitexels_torch(points, rig, theta, visibility=visibility).numpy()
+    elif backend == "numba":
+        res = _render_numba(points, rig, theta, visibility, out)
+    else:
+        raise ValueError(f"unknown backend {backend!r}; use numba, torch or reference")
+    return res[:, 0] if grey else res
+
+
+def _render_numba(points, rig, theta, visibility, out):
+    soa, mode, exponent, table = _rig_cache.get(rig)
+    world = points.rotated(theta)
+    rho_d = _f32(points.rho_d_channels)
+    shape = (len(points), rho_d.shape[1], rig.n_leds)
+    if out is None:
+        out = np.empty(shape, dtype=np.float32)
+    elif out.shape != shape or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous float32 array of shape {shape}")
+    if len(points):
+        lumitexel_kernel(mode)(
+            _f32(world.position), _f32(world.normal), _f32(world.tangent), rho_d, _f32(points.rho_s),
+            _f32(points.alpha_x), _f32(points.alpha_y), _f32(rig.camera.center),
+            soa["px"], soa["py"], soa["pz"], soa["nx"], soa["ny"], soa["nz"], soa["e"], exponent, table, out)
+    if visibility is not None:
+        out *= np.asarray(visibility, dtype=np.float32)[:, None, :]
+    return out
+
+
+def render_lumitexels_torch(points: SurfacePoints, rig: Rig, theta, *, device=None, visibility=None,
+                            chunk_evals: int = 2**24):
+    """Eager-PyTorch float32 lumitexels ``(P, C, L)`` on ``device`` (default: CPU).
+
+    The straightforward tensor version of the formula (no fusion): the CUDA path, and the eager
+    baseline of ``benchmarks/render_throughput.py``. Points are processed in chunks of at most
+    ``chunk_evals`` point-LED pairs so memory stays bounded.
+    """
+    import torch
+
+    from lumimvs.render.ggx import ggx_brdf
+
+    dev = torch.device(device) if device is not None else torch.device("cpu")
+    t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)  # noqa: E731
+    world = points.rotated(theta)
+    led_pos, led_nrm, led_e = t(rig.leds.positions), t(rig.leds.normals), t(rig.leds.intensities)
+    cam = t(rig.camera.center)
+    rho_d = t(points.rho_d_channels)
+    P, C, L = len(points), rho_d.shape[1], rig.n_leds
+    out = torch.empty((P, C, L), dtype=torch.float32, device=dev)
+    step = max(1, chunk_evals // max(L, 1))
+    prof = rig.leds.profile
+    for s in range(0, P, step):
+        sl = slice(s, min(P, s + step))
+        x, n, tg = t(world.position[sl]), t(world.normal[sl]), t(world.tangent[sl])
+        frame = torch.stack([tg, torch.cross(n, tg, dim=-1), n], dim=1)  # (p, 3 local axes, 3 world)
+        to_led = led_pos[None] - x[:, None]                              # (p, L, 3)
+        r2 = (to_led * to_led).sum(-1)
+        wi = to_led / r2.sqrt()[..., None]
+        wo = cam - x
+        wo = wo / wo.norm(dim=-1, keepdim=True)
+        cos_l = (-(wi * led_nrm[None]).sum(-1)).clamp(min=0)
+        if prof.kind == "cosine":
+            emission = cos_l
+        elif prof.kind == "cosine_power":
+            emission = cos_l**prof.exponent
+        else:
+            emission = torch.as_tensor(prof(cos_l.cpu().numpy()), dtype=torch.float32, device=dev)
+        wi_local = torch.einsum("pkj,plj->plk", frame, wi)
+        wo_local = torch.einsum("pkj,pj->pk", frame, wo)[:, None, :].expand_as(wi_local)
+        cos_i = wi_local[..., 2].clamp(min=0)
+        geo = led_e * emission * cos_i / r2                              # (p, L)
+        for c in range(C):
+            f = ggx_brdf(wi_local, wo_local, rho_d[sl, c, None], t(points.rho_s[sl])[:, None],
+                         t(points.alpha_x[sl])[:, None], t(points.alpha_y[sl])[:, None])
+            out[sl, c] = geo * f
+    if visibility is not None:
+        out *= torch.as_tensor(np.asarray(visibility), dtype=torch.float32, device=dev)[:, None, :]
+    return out
