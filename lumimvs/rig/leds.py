@@ -36,6 +36,12 @@ class AngularProfile:
     values: tuple[float, ...] | None = None
 
     def __post_init__(self):
+        # canonical floats, so that equal profiles serialise (and fingerprint) identically
+        object.__setattr__(self, "exponent", float(self.exponent))
+        for name in ("angles_deg", "values"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, tuple(float(x) for x in v))
         _validate_profile(self, "leds.profile", None)
 
     def __call__(self, cos: np.ndarray) -> np.ndarray:
