@@ -4,7 +4,7 @@ Also the GFLOP/s it reaches (2 x multiply-adds of its fc layers) and, in the sam
 of a large fp32 matmul on the same device, the ceiling for an MLP. Target (issue 3): inference at
 least 70 % of the matmul rate; the paper quotes 1.3 s per million features on a GPU.
 
-    python benchmarks/transform_throughput.py [--quick] [--device cpu|cuda] [--batch 65536]
+    python benchmarks/transform_throughput.py [--quick] [--device cpu|cuda] [--batch 16384]
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="131 K vectors instead of 1 M")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--batch", type=int, default=65536, help="vectors per forward pass")
+    ap.add_argument("--batch", type=int, default=16384, help="vectors per forward pass")
     args = ap.parse_args(argv)
     dev = torch.device(args.device)
 

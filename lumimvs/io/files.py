@@ -52,3 +52,24 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
 
 def write_json_atomic(path: str | Path, obj: Any) -> Path:
     return write_text_atomic(path, json.dumps(obj, indent=2) + "\n")
+
+
+def read_json_document(path: str | Path, fmt: str, version: int, missing_hint: str = "") -> dict:
+    """Read a lumimvs JSON document and check its ``format`` and ``version`` fields.
+
+    Raises ``FormatError`` naming the file for a missing file, invalid JSON, or another format.
+    """
+    from lumimvs.errors import FormatError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(path, None, f"no such file{f' ({missing_hint})' if missing_hint else ''}")
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise FormatError(path, None, f"not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or doc.get("format") != fmt:
+        raise FormatError(path, "format", f"expected {fmt!r}")
+    if doc.get("version") != version:
+        raise FormatError(path, "version", f"unsupported version {doc.get('version')!r} (this lumimvs reads {version})")
+    return doc

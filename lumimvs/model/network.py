@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lumimvs.errors import FormatError, LumimvsError
-from lumimvs.io.files import atomic_path, check_writable, write_text_atomic
+from lumimvs.io.files import atomic_path, check_writable, read_json_document, write_text_atomic
 from lumimvs.model.patterns import PatternLayer, multiplicative_noise
 
 MODEL_FORMAT = "lumimvs.model"
@@ -88,6 +88,16 @@ class NetworkConfig:
     leaky_slope: float = 0.2
     """Negative slope of the LeakyReLU between fc layers (not after a branch's last layer)."""
 
+    input_scale: float | None = None
+    """Fixed factor applied to the measurements where they enter the branch MLPs (not part of the
+    measurement itself, so exported patterns and ``measure`` stay physical). A lumitexel entry is
+    about ``1/L`` (a white point under full-on light measures about 1), so a unit-norm pattern
+    measures about ``1/sqrt(L)`` (0.006 on the paper rig): far below the view specification's
+    scale, which makes the intensity-sensitive branch learn slowly with Adam at lr 1e-4 (300 steps
+    on lightstage-lite: held-out L_main 68.3 unscaled vs 61.9 scaled). ``None`` (default) means
+    ``sqrt(n_leds)`` in pattern mode and 1 in raw-input mode; ``effective_input_scale`` resolves it.
+    The insensitive branch L2-normalises its measurements, so only the sensitive branch is affected."""
+
     branch: str = "both"
     """Which branches the model has: ``"both"`` (two branches + combine), ``"sensitive"`` or
     ``"insensitive"`` (a single branch, for the ablation of the paper's Table 1)."""
@@ -130,6 +140,10 @@ class NetworkConfig:
             bad("noise_sigma", f"must be in [0, 1), got {self.noise_sigma!r}")
         if not (isinstance(self.leaky_slope, (int, float)) and 0 <= self.leaky_slope < 1):
             bad("leaky_slope", f"must be in [0, 1), got {self.leaky_slope!r}")
+        if self.input_scale is not None and not (
+                isinstance(self.input_scale, (int, float)) and not isinstance(self.input_scale, bool)
+                and np.isfinite(self.input_scale) and self.input_scale > 0):
+            bad("input_scale", f"must be a positive number or null, got {self.input_scale!r}")
 
     @property
     def has_sensitive(self) -> bool:
@@ -138,6 +152,13 @@ class NetworkConfig:
     @property
     def has_insensitive(self) -> bool:
         return self.branch in ("both", "insensitive")
+
+    @property
+    def effective_input_scale(self) -> float:
+        """``input_scale`` resolved: ``sqrt(n_leds)`` (pattern mode) or 1 (raw-input mode) when ``None``."""
+        if self.input_scale is not None:
+            return float(self.input_scale)
+        return 1.0 if self.raw_mode else float(np.sqrt(self.n_leds))
 
     @property
     def raw_mode(self) -> bool:
@@ -342,6 +363,9 @@ class FeatureNet(nn.Module):
         return torch.cat([x, view.expand(*x.shape[:-1], self.config.view_dim)], dim=-1)
 
     def _sensitive_code(self, meas: torch.Tensor, view_spec: torch.Tensor) -> torch.Tensor:
+        scale = self.config.effective_input_scale  # see NetworkConfig.input_scale
+        if scale != 1.0:
+            meas = meas * scale
         return F.normalize(self.sensitive_mlp(self._with_view(meas, view_spec)), dim=-1, eps=_NORM_EPS)
 
     def _insensitive_code(self, meas: torch.Tensor, view_spec: torch.Tensor) -> torch.Tensor:
@@ -412,16 +436,7 @@ def save_model(net: FeatureNet, directory: str | Path, card: dict[str, Any] | No
 def read_model_card(directory: str | Path) -> dict[str, Any]:
     """The validated ``model.json`` of a model folder (``FormatError`` naming the file otherwise)."""
     json_path = Path(directory) / CARD_FILE
-    if not json_path.is_file():
-        raise FormatError(json_path, None, "no such file (not a model folder?)")
-    try:
-        card = json.loads(json_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise FormatError(json_path, None, f"not valid JSON ({e})") from None
-    if not isinstance(card, dict) or card.get("format") != MODEL_FORMAT:
-        raise FormatError(json_path, "format", f"expected {MODEL_FORMAT!r}")
-    if card.get("version") != MODEL_VERSION:
-        raise FormatError(json_path, "version", f"unsupported version {card.get('version')!r} (this lumimvs reads {MODEL_VERSION})")
+    card = read_json_document(json_path, MODEL_FORMAT, MODEL_VERSION, "not a model folder?")
     if "config" not in card:
         raise FormatError(json_path, "config", "missing")
     return card

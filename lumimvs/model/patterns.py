@@ -19,7 +19,6 @@ in the LED cross layout and as per-LED ``.npy`` vectors, plus ``patterns.json``.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +28,7 @@ import torch
 from torch import nn
 
 from lumimvs.errors import FormatError
-from lumimvs.io.files import atomic_path, check_writable, write_json_atomic
+from lumimvs.io.files import atomic_path, check_writable, read_json_document, write_json_atomic
 
 PATTERNS_FORMAT = "lumimvs.patterns"
 PATTERNS_VERSION = 1
@@ -282,16 +281,7 @@ def load_exported_patterns(directory: str | Path) -> tuple[np.ndarray, np.ndarra
     """
     directory = Path(directory)
     jpath = directory / PATTERNS_JSON
-    if not jpath.is_file():
-        raise FormatError(jpath, None, "no such file (not a pattern export folder?)")
-    try:
-        doc = json.loads(jpath.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise FormatError(jpath, None, f"not valid JSON ({e})") from None
-    if not isinstance(doc, dict) or doc.get("format") != PATTERNS_FORMAT:
-        raise FormatError(jpath, "format", f"expected {PATTERNS_FORMAT!r}")
-    if doc.get("version") != PATTERNS_VERSION:
-        raise FormatError(jpath, "version", f"unsupported version {doc.get('version')!r}")
+    doc = read_json_document(jpath, PATTERNS_FORMAT, PATTERNS_VERSION, "not a pattern export folder?")
     try:
         m, n_leds = int(doc["n_patterns"]), int(doc["n_leds"])
         entries = doc["patterns"]
