@@ -23,12 +23,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import png  # pypng: pure-Python PNG codec that writes 16-bit images (Pillow cannot write 16-bit RGB)
 import torch
 from torch import nn
 
 from lumimvs.errors import FormatError
 from lumimvs.io.files import atomic_path, check_writable, read_json_document, write_json_atomic
+from lumimvs.io.images import read_png, write_png
 
 PATTERNS_FORMAT = "lumimvs.patterns"
 PATTERNS_VERSION = 1
@@ -178,20 +178,13 @@ def write_png16(path: str | Path, image: np.ndarray) -> None:
     image = np.asarray(image)
     if image.ndim != 2 or image.dtype != np.uint16:
         raise ValueError(f"expected a (H, W) uint16 picture, got {image.shape} {image.dtype}")
-    writer = png.Writer(width=image.shape[1], height=image.shape[0], greyscale=True, bitdepth=16)
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        writer.write(f, image.tolist())
+    write_png(path, image)
 
 
 def read_png16(path: str | Path) -> np.ndarray:
     """Read a 16-bit grey PNG as ``(H, W)`` uint16; ``LumimvsError`` naming the file otherwise."""
-    path = Path(path)
-    try:
-        width, height, rows, info = png.Reader(filename=str(path)).read()
-        image = np.array([np.asarray(r, dtype=np.uint16) for r in rows], dtype=np.uint16).reshape(height, width)
-    except (OSError, png.Error, ValueError) as e:
-        raise FormatError(path, None, f"not a readable PNG ({e})") from None
-    if not info.get("greyscale") or info.get("bitdepth") != 16 or info.get("alpha"):
+    image = read_png(path)
+    if image.ndim != 2 or image.dtype != np.uint16:
         raise FormatError(path, None, "expected a 16-bit greyscale PNG without alpha")
     return image
 

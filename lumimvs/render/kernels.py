@@ -22,83 +22,92 @@ _FASTMATH = {"contract", "arcp", "reassoc", "nsz"}  # no nnan/ninf/afn: inputs a
 _INV_PI = 1.0 / math.pi
 
 
-def _make_kernel(psi_mode: int):
-    """Compile one kernel per emission profile so no profile branch sits in the hot loop."""
+@nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
+def _table(c, table):
+    x = c * np.float32(len(table) - 1)
+    i = min(int(x), len(table) - 2)
+    fr = x - np.float32(i)
+    return table[i] * (np.float32(1.0) - fr) + table[i + 1] * fr
 
-    @nb.njit(inline="always", fastmath=_FASTMATH)
-    def psi(cos_l, exponent, table):
-        c = max(cos_l, np.float32(0.0))
+
+@nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
+def _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2, ay2, spec_scale,
+         lx, ly, lz, lnx, lny, lnz, le):
+    """One point-LED pair: (E / r^2, emission cosine, cos_i, specular term f_s cos_i)."""
+    one, zero, f0 = np.float32(1.0), np.float32(0.0), np.float32(F0_DIELECTRIC)
+    dx, dy, dz = lx[l] - px, ly[l] - py, lz[l] - pz
+    r2 = dx * dx + dy * dy + dz * dz
+    ir = one / math.sqrt(r2)
+    wx, wy, wz = dx * ir, dy * ir, dz * ir
+    cos_emit = max(-(wx * lnx[l] + wy * lny[l] + wz * lnz[l]), zero)
+    ui, vi, ci = wx * tx + wy * ty + wz * tz, wx * bx + wy * by + wz * bz, wx * nx + wy * ny + wz * nz
+    cos_i = max(ci, zero)
+    hu, hv, hc = ui + uo, vi + vo, ci + co
+    ih = one / math.sqrt(max(hu * hu + hv * hv + hc * hc, np.float32(1e-12)))
+    hu, hv, hc = hu * ih, hv * ih, hc * ih
+    cos_d = min(max(ui * hu + vi * hv + ci * hc, zero), one)
+    q = hu * hu * iax2 + hv * hv * iay2 + hc * hc
+    m = one - cos_d
+    m2 = m * m
+    fres = f0 + (one - f0) * (m2 * m2 * m)
+    g1i = np.float32(2.0) * cos_i / (cos_i + math.sqrt(ci * ci + ax2 * ui * ui + ay2 * vi * vi))
+    return le[l] / r2, cos_emit, cos_i, spec_scale * fres * g1i / (q * q)
+
+
+@nb.njit(parallel=True, fastmath=_FASTMATH, cache=True)
+def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, cam, lx, ly, lz, lnx, lny, lnz, le, psi_mode, exponent,
+                     table, vis, out):
+    """``out (P, C, L)`` = lumitexels of world-frame points; ``psi_mode`` one of ``PSI_*``;
+    ``vis`` a ``(P, L)`` visibility factor, or ``(0, 0)`` for none."""
+    n_pts, n_ch, n_led = out.shape
+    one, zero = np.float32(1.0), np.float32(0.0)
+    for p in nb.prange(n_pts):
+        px, py, pz = pos[p, 0], pos[p, 1], pos[p, 2]
+        nx, ny, nz = nrm[p, 0], nrm[p, 1], nrm[p, 2]
+        tx, ty, tz = tan[p, 0], tan[p, 1], tan[p, 2]
+        bx, by, bz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+        ax, ay = ax_[p], ay_[p]
+        ox, oy, oz = cam[0] - px, cam[1] - py, cam[2] - pz
+        inv = one / math.sqrt(ox * ox + oy * oy + oz * oz)
+        ox, oy, oz = ox * inv, oy * inv, oz * inv
+        # view direction in the local frame
+        uo, vo, co = ox * tx + oy * ty + oz * tz, ox * bx + oy * by + oz * bz, ox * nx + oy * ny + oz * nz
+        if co <= zero:
+            out[p, :, :] = zero
+            continue
+        g1o = np.float32(2.0) * co / (co + math.sqrt(co * co + ax * ax * uo * uo + ay * ay * vo * vo))
+        spec_scale = rho_s[p] * g1o / (np.float32(4.0) * co) * np.float32(_INV_PI) / (ax * ay)
+        iax2, iay2, ax2, ay2 = one / (ax * ax), one / (ay * ay), ax * ax, ay * ay
+        # per LED: diffuse weight E Psi cos_i / r^2 and specular E Psi f_s cos_i / r^2
+        dif = np.empty(n_led, dtype=np.float32)
+        spe = np.empty(n_led, dtype=np.float32)
+        # one loop per profile: a profile branch inside the loop would stop LLVM vectorising it
         if psi_mode == PSI_COSINE:
-            return c
-        elif psi_mode == PSI_POWER:
-            return math.exp(exponent * math.log(max(c, np.float32(1e-30))))
-        else:
-            x = c * np.float32(len(table) - 1)
-            i = min(int(x), len(table) - 2)
-            fr = x - np.float32(i)
-            return table[i] * (np.float32(1.0) - fr) + table[i + 1] * fr
-
-    @nb.njit(parallel=True, fastmath=_FASTMATH, cache=True)
-    def kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, cam, lx, ly, lz, lnx, lny, lnz, le, exponent, table, out):
-        n_pts, n_ch, n_led = out.shape
-        one, zero, f0 = np.float32(1.0), np.float32(0.0), np.float32(F0_DIELECTRIC)
-        for p in nb.prange(n_pts):
-            px, py, pz = pos[p, 0], pos[p, 1], pos[p, 2]
-            nx, ny, nz = nrm[p, 0], nrm[p, 1], nrm[p, 2]
-            tx, ty, tz = tan[p, 0], tan[p, 1], tan[p, 2]
-            bx, by, bz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
-            ax, ay = ax_[p], ay_[p]
-            ox, oy, oz = cam[0] - px, cam[1] - py, cam[2] - pz
-            inv = one / math.sqrt(ox * ox + oy * oy + oz * oz)
-            ox, oy, oz = ox * inv, oy * inv, oz * inv
-            # view direction in the local frame
-            uo, vo, co = ox * tx + oy * ty + oz * tz, ox * bx + oy * by + oz * bz, ox * nx + oy * ny + oz * nz
-            if co <= zero:
-                out[p, :, :] = zero
-                continue
-            g1o = np.float32(2.0) * co / (co + math.sqrt(co * co + ax * ax * uo * uo + ay * ay * vo * vo))
-            spec_scale = rho_s[p] * g1o / (np.float32(4.0) * co) * np.float32(_INV_PI) / (ax * ay)
-            iax2, iay2 = one / (ax * ax), one / (ay * ay)
-            ax2, ay2 = ax * ax, ay * ay
-            kd0 = rho_d[p, 0] * np.float32(_INV_PI)
-            scratch_d = np.empty(n_led if n_ch > 1 else 0, dtype=np.float32)
-            scratch_s = np.empty(n_led if n_ch > 1 else 0, dtype=np.float32)
             for l in range(n_led):
-                dx, dy, dz = lx[l] - px, ly[l] - py, lz[l] - pz
-                r2 = dx * dx + dy * dy + dz * dz
-                ir = one / math.sqrt(r2)
-                wx, wy, wz = dx * ir, dy * ir, dz * ir
-                e = le[l] * psi(-(wx * lnx[l] + wy * lny[l] + wz * lnz[l]), exponent, table) / r2
-                ui, vi, ci = wx * tx + wy * ty + wz * tz, wx * bx + wy * by + wz * bz, wx * nx + wy * ny + wz * nz
-                cos_i = max(ci, zero)
-                hu, hv, hc = ui + uo, vi + vo, ci + co
-                ih = one / math.sqrt(max(hu * hu + hv * hv + hc * hc, np.float32(1e-12)))
-                hu, hv, hc = hu * ih, hv * ih, hc * ih
-                cos_d = min(max(ui * hu + vi * hv + ci * hc, zero), one)
-                q = hu * hu * iax2 + hv * hv * iay2 + hc * hc
-                m = one - cos_d
-                m2 = m * m
-                fres = f0 + (one - f0) * (m2 * m2 * m)
-                g1i = np.float32(2.0) * cos_i / (cos_i + math.sqrt(ci * ci + ax2 * ui * ui + ay2 * vi * vi))
-                spec = spec_scale * fres * g1i / (q * q)
-                if n_ch == 1:
-                    out[p, 0, l] = e * (kd0 * cos_i + spec)
-                else:
-                    scratch_d[l] = e * cos_i
-                    scratch_s[l] = e * spec
-            if n_ch > 1:
-                for c in range(n_ch):
-                    kd = rho_d[p, c] * np.float32(_INV_PI)
-                    for l in range(n_led):
-                        out[p, c, l] = kd * scratch_d[l] + scratch_s[l]
-
-    return kernel
-
-
-_KERNELS: dict[int, object] = {}
-
-
-def lumitexel_kernel(psi_mode: int):
-    if psi_mode not in _KERNELS:
-        _KERNELS[psi_mode] = _make_kernel(psi_mode)
-    return _KERNELS[psi_mode]
+                g, ce, cos_i, sp = _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2,
+                                        ay2, spec_scale, lx, ly, lz, lnx, lny, lnz, le)
+                g *= ce
+                dif[l] = g * cos_i
+                spe[l] = g * sp
+        elif psi_mode == PSI_POWER:
+            for l in range(n_led):
+                g, ce, cos_i, sp = _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2,
+                                        ay2, spec_scale, lx, ly, lz, lnx, lny, lnz, le)
+                g *= math.exp(exponent * math.log(max(ce, np.float32(1e-30))))
+                dif[l] = g * cos_i
+                spe[l] = g * sp
+        else:
+            for l in range(n_led):
+                g, ce, cos_i, sp = _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2,
+                                        ay2, spec_scale, lx, ly, lz, lnx, lny, lnz, le)
+                g *= _table(ce, table)
+                dif[l] = g * cos_i
+                spe[l] = g * sp
+        for c in range(n_ch):
+            kd = rho_d[p, c] * np.float32(_INV_PI)
+            if vis.shape[0] == 0:
+                for l in range(n_led):
+                    out[p, c, l] = kd * dif[l] + spe[l]
+            else:
+                for l in range(n_led):
+                    out[p, c, l] = (kd * dif[l] + spe[l]) * vis[p, l]

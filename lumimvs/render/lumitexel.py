@@ -82,13 +82,17 @@ def _render_numba(points, rig, theta, visibility, out):
         out = np.empty(shape, dtype=np.float32)
     elif out.shape != shape or out.dtype != np.float32 or not out.flags.c_contiguous:
         raise ValueError(f"out must be a C-contiguous float32 array of shape {shape}")
+    if visibility is None:
+        vis = np.zeros((0, 0), np.float32)
+    else:
+        vis = np.ascontiguousarray(visibility, dtype=np.float32)
+        if vis.shape != (len(points), rig.n_leds):
+            raise ValueError(f"visibility must have shape {(len(points), rig.n_leds)}, got {vis.shape}")
     if len(points):
-        lumitexel_kernel(mode)(
+        lumitexel_kernel(
             _f32(world.position), _f32(world.normal), _f32(world.tangent), rho_d, _f32(points.rho_s),
             _f32(points.alpha_x), _f32(points.alpha_y), _f32(rig.camera.center),
-            soa["px"], soa["py"], soa["pz"], soa["nx"], soa["ny"], soa["nz"], soa["e"], exponent, table, out)
-    if visibility is not None:
-        out *= np.asarray(visibility, dtype=np.float32)[:, None, :]
+            soa["px"], soa["py"], soa["pz"], soa["nx"], soa["ny"], soa["nz"], soa["e"], mode, exponent, table, vis, out)
     return out
 
 

@@ -1,0 +1,358 @@
+"""The capture folder: photos of an object under lighting patterns at every turntable view.
+
+Layout (documented in ``docs/formats.md``)::
+
+    CAPTURE/
+      capture.json          what was photographed and how to read it (below)
+      rig.json              the rig (or capture.json embeds it)
+      views/NN/PHOTO.png    one photo per pattern per view (8/16-bit PNG grey or RGB, or float32 .tif)
+      views/NN/mask.png     optional object mask (8-bit grey, > 127 = object)
+      gt/                   ground truth, simulated captures only
+
+A photo's pixel value ``v`` becomes linear radiance ``decode(v / v_max) * scale`` (``decode`` is
+the identity for ``linear`` and the sRGB curve for ``srgb``; ``v_max = 2^bits - 1``, 1 for float
+TIFF), ``scale`` being the photo's exposure factor in ``capture.json``; the rig's
+``radiometric_scale`` then maps radiance to lumitexel units. A *linear* pattern set rebuilds the
+network's measurements as ``radiometric_scale * (scale_pos * B_pos - scale_neg * B_neg)``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lumimvs.errors import FormatError, LumimvsError
+from lumimvs.io.files import write_json_atomic
+from lumimvs.io.images import read_image
+from lumimvs.rig.rig import Rig
+
+CAPTURE_FORMAT = "lumimvs.capture"
+CAPTURE_VERSION = 1
+CAPTURE_JSON = "capture.json"
+MASK_NAME = "mask"
+SET_KINDS = ("linear", "fullon", "faces")
+FILE_TYPES = {"png": ".png", "tiff": ".tif"}
+
+
+@dataclass
+class PatternSet:
+    """Photos that belong together.
+
+    Attributes:
+        name: e.g. ``"model"``, ``"fullon"``, ``"faces"``.
+        kind: ``"linear"`` (pos/neg photos that rebuild measurements), ``"fullon"`` (all LEDs on),
+            or ``"faces"`` (each box face lit alone, in ``FACES`` order).
+        photos: photo names of the set, in order.
+        pos, neg: ``linear`` only: per pattern the positive / negative photo (``None`` for an
+            empty negative part).
+        scale_pos, scale_neg: ``linear`` only: ``(m,)`` factors of the rebuild.
+        meta: free information (the model fingerprint, the pattern file).
+    """
+
+    name: str
+    kind: str
+    photos: list[str]
+    pos: list[str] | None = None
+    neg: list[str | None] | None = None
+    scale_pos: np.ndarray | None = None
+    scale_neg: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_patterns(self) -> int:
+        return len(self.pos) if self.kind == "linear" else len(self.photos)
+
+    def to_dict(self) -> dict:
+        d: dict[str, Any] = {"name": self.name, "kind": self.kind, "photos": list(self.photos)}
+        if self.kind == "linear":
+            d.update(n_patterns=self.n_patterns, pos=list(self.pos), neg=list(self.neg),
+                     scale_pos=[float(v) for v in self.scale_pos], scale_neg=[float(v) for v in self.scale_neg])
+        if self.meta:
+            d["meta"] = self.meta
+        return d
+
+
+@dataclass
+class ImageInfo:
+    width: int
+    height: int
+    channels: int      # 1 (grey) or 3 (RGB)
+    bit_depth: int     # 8 or 16 (PNG) or 32 (float TIFF)
+    encoding: str      # "linear" or "srgb"
+    file_type: str     # "png" or "tiff"
+
+    @property
+    def suffix(self) -> str:
+        return FILE_TYPES[self.file_type]
+
+    @property
+    def max_value(self) -> float:
+        return 1.0 if self.file_type == "tiff" else float(2**self.bit_depth - 1)
+
+
+@dataclass
+class Capture:
+    """A loaded, validated ``capture.json`` (photos are read on demand)."""
+
+    root: Path
+    rig: Rig
+    image: ImageInfo
+    photo_scale: dict[str, float]
+    pattern_sets: list[PatternSet]
+    views: list[dict]
+    rig_file: str | None = "rig.json"
+    extra: dict = field(default_factory=dict)
+
+    # ----------------------------------------------------------- accessors
+    @property
+    def num_views(self) -> int:
+        return len(self.views)
+
+    def view_dir(self, v: int) -> Path:
+        return self.root / self.views[v]["dir"]
+
+    def photo_path(self, v: int, name: str) -> Path:
+        return self.view_dir(v) / f"{name}{self.image.suffix}"
+
+    def mask_path(self, v: int) -> Path | None:
+        m = self.views[v].get("mask")
+        return None if m is None else self.root / m
+
+    def theta(self, v: int) -> float:
+        return float(self.views[v]["theta"])
+
+    def pattern_set(self, name: str) -> PatternSet:
+        for s in self.pattern_sets:
+            if s.name == name:
+                return s
+        raise LumimvsError(f"{self.root / CAPTURE_JSON}: no pattern set {name!r} (have {[s.name for s in self.pattern_sets]})")
+
+    def has_set(self, name: str) -> bool:
+        return any(s.name == name for s in self.pattern_sets)
+
+    def photo(self, v: int, name: str) -> np.ndarray:
+        """Linear radiance ``(H, W, C)`` float32 of photo ``name`` at view index ``v``."""
+        path = self.photo_path(v, name)
+        raw = read_image(path)
+        check_photo_array(raw, self.image, path)
+        x = raw.astype(np.float32) / np.float32(self.image.max_value)
+        if x.ndim == 2:
+            x = x[..., None]
+        if self.image.encoding == "srgb":
+            x = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+        return x * np.float32(self.photo_scale[name])
+
+    def photos(self, v: int, set_name: str) -> np.ndarray:
+        """All photos of a set at view ``v``: ``(n, H, W, C)`` radiance."""
+        return np.stack([self.photo(v, n) for n in self.pattern_set(set_name).photos])
+
+    def measurements(self, v: int, set_name: str = "model") -> np.ndarray:
+        """Rebuilt measurements ``(H, W, C, m)`` of a linear set, in lumitexel units."""
+        s = self.pattern_set(set_name)
+        if s.kind != "linear":
+            raise LumimvsError(f"pattern set {set_name!r} is {s.kind}, not linear: no measurements to rebuild")
+        pos = np.stack([self.photo(v, n) for n in s.pos], axis=-1)
+        neg = np.stack([self.photo(v, n) if n is not None else np.zeros_like(pos[..., 0]) for n in s.neg], axis=-1)
+        out = s.scale_pos.astype(np.float32) * pos - s.scale_neg.astype(np.float32) * neg
+        return out * np.float32(self.rig.radiometric_scale)
+
+    def mask(self, v: int) -> np.ndarray | None:
+        """Object mask ``(H, W)`` bool at view ``v``, or ``None`` if the capture has none."""
+        p = self.mask_path(v)
+        if p is None:
+            return None
+        m = read_image(p)
+        if m.shape != (self.image.height, self.image.width) or m.dtype != np.uint8:
+            raise FormatError(p, None, f"mask must be 8-bit grey {self.image.width}x{self.image.height}, got {m.shape} {m.dtype}")
+        return m > 127
+
+    # ---------------------------------------------------------------- JSON
+    def to_dict(self) -> dict:
+        d = {
+            "format": CAPTURE_FORMAT, "version": CAPTURE_VERSION,
+            "rig": self.rig_file if self.rig_file else self.rig.to_dict(),
+            "image": vars(self.image).copy(),
+            "photos": {k: {"scale": float(v)} for k, v in self.photo_scale.items()},
+            "pattern_sets": [s.to_dict() for s in self.pattern_sets],
+            "views": self.views,
+        }
+        d.update(self.extra)
+        return d
+
+    def save(self) -> Path:
+        """Write ``capture.json`` (and ``rig.json`` if referenced) atomically."""
+        if self.rig_file:
+            self.rig.save(self.root / self.rig_file)
+        return write_json_atomic(self.root / CAPTURE_JSON, self.to_dict())
+
+
+def check_photo_array(raw: np.ndarray, info: ImageInfo, path: Path) -> None:
+    """Raise ``FormatError`` if a photo's size, channels or bit depth disagree with ``capture.json``."""
+    h, w = raw.shape[:2]
+    c = 1 if raw.ndim == 2 else raw.shape[2]
+    if (w, h) != (info.width, info.height):
+        raise FormatError(path, None, f"size {w}x{h}, capture.json says {info.width}x{info.height}")
+    if c != info.channels:
+        raise FormatError(path, None, f"{c} channel(s), capture.json says {info.channels}")
+    want = {8: np.uint8, 16: np.uint16, 32: np.float32}[info.bit_depth]
+    if raw.dtype != want:
+        raise FormatError(path, None, f"pixel type {raw.dtype}, capture.json says {info.bit_depth}-bit")
+
+
+# ------------------------------------------------------------------ loading
+def _req(d, key, source, where):
+    if not isinstance(d, dict) or key not in d:
+        raise FormatError(source, f"{where}.{key}" if where else key, "missing")
+    return d[key]
+
+
+def load_capture(root: str | Path) -> Capture:
+    """Read and validate ``ROOT/capture.json`` (structure, rig, pattern sets, views)."""
+    root = Path(root)
+    jpath = root / CAPTURE_JSON
+    if not jpath.is_file():
+        raise FormatError(jpath, None, "no such file (not a capture folder?)")
+    try:
+        d = json.loads(jpath.read_text())
+    except json.JSONDecodeError as e:
+        raise FormatError(jpath, None, f"not valid JSON ({e})") from None
+    if not isinstance(d, dict) or d.get("format") != CAPTURE_FORMAT:
+        raise FormatError(jpath, "format", f"expected {CAPTURE_FORMAT!r}")
+    if d.get("version") != CAPTURE_VERSION:
+        raise FormatError(jpath, "version", f"unsupported version {d.get('version')!r}")
+    rig_spec = _req(d, "rig", jpath, "")
+    if isinstance(rig_spec, str):
+        rig, rig_file = Rig.load(root / rig_spec), rig_spec
+    else:
+        rig, rig_file = Rig.from_dict(rig_spec, source=jpath), None
+    im = _req(d, "image", jpath, "")
+    for k in ("width", "height", "channels", "bit_depth", "encoding", "file_type"):
+        _req(im, k, jpath, "image")
+    if im["file_type"] not in FILE_TYPES:
+        raise FormatError(jpath, "image.file_type", f"must be one of {list(FILE_TYPES)}")
+    allowed = (32,) if im["file_type"] == "tiff" else (8, 16)
+    if im["bit_depth"] not in allowed:
+        raise FormatError(jpath, "image.bit_depth", f"must be one of {allowed} for {im['file_type']}")
+    if im["channels"] not in (1, 3):
+        raise FormatError(jpath, "image.channels", "must be 1 or 3")
+    if im["encoding"] not in ("linear", "srgb"):
+        raise FormatError(jpath, "image.encoding", "must be 'linear' or 'srgb'")
+    image = ImageInfo(**{k: im[k] for k in ("width", "height", "channels", "bit_depth", "encoding", "file_type")})
+    if (image.width, image.height) != (rig.camera.width, rig.camera.height):
+        raise FormatError(jpath, "image", f"photos are {image.width}x{image.height} but the rig's camera is "
+                          f"{rig.camera.width}x{rig.camera.height} (rig mismatch)")
+    photos = _req(d, "photos", jpath, "")
+    photo_scale = {}
+    for name, p in photos.items():
+        s = _req(p, "scale", jpath, f"photos.{name}")
+        if not isinstance(s, (int, float)) or not np.isfinite(s) or s <= 0:
+            raise FormatError(jpath, f"photos.{name}.scale", f"must be a positive number, got {s!r}")
+        photo_scale[name] = float(s)
+    sets = []
+    for i, s in enumerate(_req(d, "pattern_sets", jpath, "")):
+        where = f"pattern_sets[{i}]"
+        kind = _req(s, "kind", jpath, where)
+        if kind not in SET_KINDS:
+            raise FormatError(jpath, f"{where}.kind", f"must be one of {SET_KINDS}")
+        names = list(_req(s, "photos", jpath, where))
+        for n in names:
+            if n not in photo_scale:
+                raise FormatError(jpath, f"{where}.photos", f"photo {n!r} is not listed in 'photos'")
+        ps = PatternSet(_req(s, "name", jpath, where), kind, names, meta=s.get("meta", {}))
+        if kind == "faces" and len(names) != 6:
+            raise FormatError(jpath, f"{where}.photos", f"a faces set has 6 photos, got {len(names)}")
+        if kind == "linear":
+            ps.pos, ps.neg = list(_req(s, "pos", jpath, where)), list(_req(s, "neg", jpath, where))
+            ps.scale_pos = np.asarray(_req(s, "scale_pos", jpath, where), float)
+            ps.scale_neg = np.asarray(_req(s, "scale_neg", jpath, where), float)
+            m = s.get("n_patterns", len(ps.pos))
+            for k, arr in (("pos", ps.pos), ("neg", ps.neg), ("scale_pos", ps.scale_pos), ("scale_neg", ps.scale_neg)):
+                if len(arr) != m:
+                    raise FormatError(jpath, f"{where}.{k}", f"has {len(arr)} entries for {m} patterns (pattern count mismatch)")
+            for n in ps.pos + [n for n in ps.neg if n is not None]:
+                if n not in names:
+                    raise FormatError(jpath, where, f"photo {n!r} of pos/neg is not in the set's photos")
+        sets.append(ps)
+    views = _req(d, "views", jpath, "")
+    if not isinstance(views, list) or not views:
+        raise FormatError(jpath, "views", "must be a non-empty list")
+    for i, v in enumerate(views):
+        for k in ("index", "theta", "dir"):
+            _req(v, k, jpath, f"views[{i}]")
+        idx = v["index"]
+        if not isinstance(idx, int) or not 0 <= idx < rig.turntable.num_views:
+            raise FormatError(jpath, f"views[{i}].index", f"{idx!r} is not a view of the rig's {rig.turntable.num_views}-view turntable")
+        if abs(float(v["theta"]) - rig.turntable.angles[idx]) > 1e-6:
+            raise FormatError(jpath, f"views[{i}].theta", f"{v['theta']} differs from the rig's angle "
+                              f"{rig.turntable.angles[idx]:.9f} for view {idx} (rig mismatch)")
+    known = {"format", "version", "rig", "image", "photos", "pattern_sets", "views"}
+    extra = {k: v for k, v in d.items() if k not in known}
+    return Capture(root, rig, image, photo_scale, sets, views, rig_file, extra)
+
+
+# ------------------------------------------------------------------ checking
+@dataclass
+class CheckReport:
+    """Result of ``check_capture``: every problem found and per-photo saturation counts."""
+
+    root: Path
+    problems: list[str] = field(default_factory=list)
+    saturated: dict[str, int] = field(default_factory=dict)  # "views/NN/photo" -> saturated pixel count
+    photos_checked: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def check_capture(root: str | Path) -> CheckReport:
+    """Read every file of a capture; collect all problems (names each file) instead of stopping at one."""
+    root = Path(root)
+    cap = load_capture(root)  # structural errors are fatal and raised
+    rep = CheckReport(root)
+    names = list(cap.photo_scale)
+    for v in range(cap.num_views):
+        vdir = cap.view_dir(v)
+        if not vdir.is_dir():
+            rep.problems.append(f"{vdir}: missing view folder")
+            continue
+        expected = {f"{n}{cap.image.suffix}" for n in names}
+        mpath = cap.mask_path(v)
+        if mpath is not None:
+            expected.add(mpath.name)
+        for f in sorted(p.name for p in vdir.iterdir() if p.is_file() and not p.name.startswith(".")):
+            if f not in expected:
+                rep.problems.append(f"{vdir / f}: extra file not listed in capture.json")
+        for n in names:
+            path = cap.photo_path(v, n)
+            if not path.is_file():
+                rep.problems.append(f"{path}: missing photo")
+                continue
+            try:
+                raw = read_image(path)
+                check_photo_array(raw, cap.image, path)
+            except FormatError as e:
+                rep.problems.append(str(e))
+                continue
+            rep.photos_checked += 1
+            if raw.dtype == np.float32:
+                if not np.all(np.isfinite(raw)):
+                    rep.problems.append(f"{path}: {int(np.sum(~np.isfinite(raw)))} NaN/inf values")
+                if np.any(raw < 0):
+                    rep.problems.append(f"{path}: {int(np.sum(raw < 0))} negative values")
+            else:
+                sat = int(np.sum(np.any((raw if raw.ndim == 3 else raw[..., None]) == cap.image.max_value, axis=-1)))
+                if sat:
+                    rep.saturated[str(path.relative_to(root))] = sat
+        if mpath is not None:
+            try:
+                m = cap.mask(v)
+                if not m.any():
+                    rep.problems.append(f"{mpath}: empty mask (no object pixel)")
+            except FormatError as e:
+                rep.problems.append(str(e))
+    return rep
