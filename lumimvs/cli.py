@@ -103,11 +103,16 @@ def demo(out, rig_spec):
 
 # ------------------------------------------------------- stage commands
 # Each stage module with commands exposes register(cli); add one line per module here.
+from lumimvs.capture.commands import register as _register_capture  # noqa: E402
+
+_register_capture(cli)
+from lumimvs.train.commands import register as _register_train
+_register_train(cli)
 
 
 def main(argv=None) -> int:
     try:
-        cli.main(args=argv, prog_name="lumimvs", standalone_mode=False)
+        rc = cli.main(args=argv, prog_name="lumimvs", standalone_mode=False)
     except LumimvsError as e:
         click.echo(f"error: {e}", err=True)
         return 2
@@ -117,7 +122,7 @@ def main(argv=None) -> int:
     except click.ClickException as e:
         e.show()
         return e.exit_code
-    return 0
+    return rc if isinstance(rc, int) else 0  # click returns Exit's code here (standalone_mode=False)
 
 
 if __name__ == "__main__":

@@ -57,8 +57,10 @@ def write_tiff(path: str | Path, image: np.ndarray) -> Path:
     """Write a float32 ``(H, W)`` / ``(H, W, C)`` image as TIFF, atomically."""
     import tifffile
 
+    image = np.asarray(image, dtype=np.float32)
+    photometric = "rgb" if image.ndim == 3 and image.shape[2] == 3 else "minisblack"
     with atomic_path(path) as tmp:
-        tifffile.imwrite(tmp, np.asarray(image, dtype=np.float32))
+        tifffile.imwrite(tmp, image, photometric=photometric)
     return Path(path)
 
 

@@ -116,10 +116,16 @@ class Rig:
         return cls.from_dict(d, source=path, base_dir=path.parent)
 
     def fingerprint(self) -> str:
-        """Short hash of the rig's geometry and radiometry; models record it to refuse other rigs."""
+        """Short hash of what a trained model depends on: the LEDs, the camera centre (the view
+        direction of every surface point), the working volume and the radiometric scale.
+
+        Not the image resolution, intrinsics or turntable angles: a model trained on the preset
+        works at any ``--scale`` and view count; models record this and refuse other rigs.
+        """
         d = self.to_dict()
-        d.pop("name")
-        blob = json.dumps(d, sort_keys=True, separators=(",", ":")).encode()
+        physics = {"leds": d["leds"], "camera_center": np.round(self.camera.center, 6).tolist(),
+                   "working_volume": d["working_volume"], "radiometric_scale": d["radiometric_scale"]}
+        blob = json.dumps(physics, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
     def scaled(self, scale: float) -> "Rig":

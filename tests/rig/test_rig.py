@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import random_points
+from helpers import random_points
 from lumimvs.errors import RigError
 from lumimvs.render import render_lumitexels
 from lumimvs.rig import AngularProfile, Camera, LedArray, Rig, Turntable, get_preset, load_rig
@@ -194,3 +194,5 @@ def test_fingerprint_changes_with_geometry():
     b.leds.intensities[0] *= 1.01
     assert a.fingerprint() != b.fingerprint()
     assert a.fingerprint() != get_preset("lightstage-paper").fingerprint()
+    # resolution and view count do not change what a model learned
+    assert get_preset("lightstage-lite", scale=0.125, num_views=12).fingerprint() == a.fingerprint()

@@ -1,0 +1,42 @@
+import numpy as np
+import pytest
+
+from lumimvs.errors import FormatError
+from lumimvs.io.images import read_image, write_image
+
+
+@pytest.mark.parametrize("shape,dtype", [((37, 53, 3), np.uint16), ((37, 53), np.uint16), ((20, 11, 3), np.uint8),
+                                          ((20, 11), np.uint8)])
+def test_png_round_trip_is_bit_exact(shape, dtype, tmp_path, rng):
+    img = rng.integers(0, np.iinfo(dtype).max + 1, size=shape, dtype=dtype)
+    img.flat[0], img.flat[1] = 0, np.iinfo(dtype).max
+    back = read_image(write_image(tmp_path / "x.png", img))
+    assert back.dtype == dtype and back.shape == shape
+    np.testing.assert_array_equal(back, img)
+
+
+def test_16bit_png_is_really_16bit(tmp_path):
+    # an independent decoder (Pillow) sees 16-bit samples: a grey 16-bit PNG opens as mode I;16 / I
+    from PIL import Image
+
+    img = np.arange(12 * 7, dtype=np.uint16).reshape(12, 7) * 700
+    write_image(tmp_path / "g.png", img)
+    with Image.open(tmp_path / "g.png") as im:
+        assert im.mode in ("I;16", "I;16B", "I")
+        np.testing.assert_array_equal(np.asarray(im).astype(np.uint16), img)
+
+
+def test_tiff_float_round_trip(tmp_path, rng):
+    img = rng.normal(size=(9, 8, 3)).astype(np.float32)
+    np.testing.assert_array_equal(read_image(write_image(tmp_path / "x.tif", img)), img)
+
+
+def test_bad_files(tmp_path):
+    (tmp_path / "bad.png").write_bytes(b"not a png")
+    with pytest.raises(FormatError, match="bad.png.*not a readable PNG"):
+        read_image(tmp_path / "bad.png")
+    with pytest.raises(FormatError, match="no such file"):
+        read_image(tmp_path / "missing.png")
+    with pytest.raises(FormatError, match="unknown image type"):
+        (tmp_path / "x.jpg").write_bytes(b"")
+        read_image(tmp_path / "x.jpg")
