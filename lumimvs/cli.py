@@ -106,8 +106,6 @@ def demo(out, rig_spec):
 from lumimvs.capture.commands import register as _register_capture  # noqa: E402
 
 _register_capture(cli)
-from lumimvs.train.commands import register as _register_train
-_register_train(cli)
 
 
 def main(argv=None) -> int:

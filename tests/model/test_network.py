@@ -284,7 +284,8 @@ def test_real_rig_fingerprint(tmp_path):
     net = FeatureNet(NetworkConfig(n_leds=rig.n_leds, **SMALL))
     save_model(net, tmp_path, {"rig_fingerprint": rig.fingerprint(), "rig_name": rig.name})
     load_model(tmp_path, rig=rig)
-    other = get_preset("lightstage-lite", num_views=12)  # another turntable: another rig
+    other = get_preset("lightstage-lite")
+    other.leds.intensities *= 1.5  # recalibrated LEDs: another rig for the model
     assert other.fingerprint() != rig.fingerprint()
     with pytest.raises(RigMismatchError, match="fingerprint"):
         load_model(tmp_path, rig=other)
