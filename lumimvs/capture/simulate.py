@@ -11,6 +11,7 @@ and quantisation. The result is a capture folder in the format real captures use
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from lumimvs.capture.scenes import DEFAULT_SCENE, Scene, load_scene
 from lumimvs.errors import LumimvsError
 from lumimvs.io.files import atomic_path, write_text_atomic
 from lumimvs.io.images import write_image, write_png
-from lumimvs.render.lumitexel import render_lumitexels
+from lumimvs.render.lumitexel import render_diffuse_specular
 from lumimvs.render.points import SurfacePoints
 from lumimvs.rig import FACES, BoxLayout, Rig, Turntable, load_rig, rotation_z
 
@@ -192,6 +193,7 @@ class ViewRender:
     mask: np.ndarray     # (H, W) bool: the centre ray hits the object
     depth: np.ndarray    # (H, W) float32 camera-z depth, mm (0 outside the mask)
     normal: np.ndarray   # (H, W, 3) float32 object-frame shading normal
+    n_samples: int = 0   # surface samples shaded (centre rays + edge sub-pixel rays)
 
 
 def _ray_grid(rig: Rig, pixels: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
@@ -260,14 +262,18 @@ def render_view(scene: Scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg:
             pts = SurfacePoints(s_pt[sl], normals[sl], mat.tangent[sl], mat.rho_d[sl], mat.rho_s[sl],
                                 mat.alpha_x[sl], mat.alpha_y[sl])
             vis = None
-            if cfg.shadows:
-                vis = shadow_visibility(scene, s_pt[sl], geo_n[sl], targets)[:, cell]
-            lum = render_lumitexels(pts, rig, theta, visibility=vis)         # (n, 3, L)
-            ph = (lum.reshape(-1, rig.n_leds) @ W_photos).reshape(len(pts), -1) * s_w[sl, None].astype(np.float32)
+            if cfg.shadows:  # np.take keeps the result C-contiguous for the kernel (fancy indexing would not)
+                vis = np.take(shadow_visibility(scene, s_pt[sl], geo_n[sl], targets), cell, axis=1)
+            ds = render_diffuse_specular(pts, rig, theta, visibility=vis)      # (n, 2, L)
+            prod = (ds.reshape(-1, rig.n_leds) @ W_photos).reshape(len(pts), 2, n_ph)
+            kd = (mat.rho_d[sl] / np.pi).astype(np.float32)                  # (n, 3)
+            ph = kd[:, :, None] * prod[:, None, 0] + prod[:, None, 1]         # (n, 3, n_ph)
+            ph = ph.reshape(len(pts), -1) * s_w[sl, None].astype(np.float32)
             flat = photos.reshape(len(pix), -1)
             for j in range(flat.shape[1]):  # bincount: an unbuffered scatter-add, much faster than np.add.at
                 flat[:, j] += np.bincount(s_pix[sl], weights=ph[:, j], minlength=len(pix)).astype(np.float32)
-    return ViewRender(photos.reshape(gh, gw, 3, n_ph), mask, depth.reshape(gh, gw), normal.reshape(gh, gw, 3))
+    return ViewRender(photos.reshape(gh, gw, 3, n_ph), mask, depth.reshape(gh, gw), normal.reshape(gh, gw, 3),
+                      len(s_pix))
 
 
 def _expose(radiance: np.ndarray, scale: float, cfg: SimulateConfig, rng: np.random.Generator) -> np.ndarray:
@@ -310,8 +316,13 @@ def _write_ply_points(path: Path, pts: np.ndarray) -> None:
 
 
 # ---------------------------------------------------------------------- run
-def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress: bool = True) -> Path:
-    """Simulate a capture into ``out``; views already written are skipped unless ``overwrite``."""
+def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress: bool = True,
+        stats: dict | None = None) -> Path:
+    """Simulate a capture into ``out``; views already written are skipped unless ``overwrite``.
+
+    ``stats``, if given, receives counts and timings (views, samples, render seconds).
+    """
+    stats = {} if stats is None else stats
     out = Path(out)
     rig = load_rig(cfg.rig, cfg.scale)
     if cfg.views is not None:
@@ -348,8 +359,13 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
     gt = out / "gt"
     gt.mkdir(exist_ok=True)
     todo = [v for v in range(rig.turntable.num_views) if not (cap.view_dir(v) / DONE_MARKER).exists()]
+    stats.update(views_rendered=len(todo), samples=0, render_seconds=0.0, n_leds=rig.n_leds, photos=len(names),
+                 width=rig.camera.width, height=rig.camera.height)
     for v in tqdm(todo, desc=f"simulate {scene.name}", unit="view", disable=not progress):
+        t0 = time.perf_counter()
         r = render_view(scene, rig, cap.theta(v), W_photos, cfg)
+        stats["render_seconds"] += time.perf_counter() - t0
+        stats["samples"] += r.n_samples
         rng = np.random.default_rng([cfg.seed, v])
         vdir = cap.view_dir(v)
         vdir.mkdir(parents=True, exist_ok=True)

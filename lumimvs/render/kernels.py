@@ -56,9 +56,14 @@ def _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, ia
 
 @nb.njit(parallel=True, fastmath=_FASTMATH, cache=True)
 def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, cam, lx, ly, lz, lnx, lny, lnz, le, psi_mode, exponent,
-                     table, vis, out):
+                     table, vis, split, out):
     """``out (P, C, L)`` = lumitexels of world-frame points; ``psi_mode`` one of ``PSI_*``;
-    ``vis`` a ``(P, L)`` visibility factor, or ``(0, 0)`` for none."""
+    ``vis`` a ``(P, L)`` visibility factor, or ``(0, 0)`` for none.
+
+    With ``split``, ``out (P, 2, L)`` receives the diffuse part per unit ``rho_d / pi`` and the
+    specular part separately (``c = rho_d / pi * out[:, 0] + out[:, 1]``), so a caller that only
+    needs patterns' dot products with RGB lumitexels does 2 instead of 3 products per LED.
+    """
     n_pts, n_ch, n_led = out.shape
     one, zero = np.float32(1.0), np.float32(0.0)
     for p in nb.prange(n_pts):
@@ -103,6 +108,12 @@ def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, cam, lx, ly, lz, lnx
                 g *= _table(ce, table)
                 dif[l] = g * cos_i
                 spe[l] = g * sp
+        if split:
+            for l in range(n_led):
+                w = one if vis.shape[0] == 0 else vis[p, l]
+                out[p, 0, l] = dif[l] * w
+                out[p, 1, l] = spe[l] * w
+            continue
         for c in range(n_ch):
             kd = rho_d[p, c] * np.float32(_INV_PI)
             if vis.shape[0] == 0:

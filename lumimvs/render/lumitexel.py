@@ -20,7 +20,7 @@ from lumimvs.render.points import SurfacePoints
 from lumimvs.render.reference import render_lumitexels_reference
 from lumimvs.rig.rig import Rig
 
-__all__ = ["render_lumitexels", "render_lumitexels_reference", "render_lumitexels_torch", "SurfacePoints"]
+__all__ = ["render_diffuse_specular", "render_lumitexels", "render_lumitexels_reference", "render_lumitexels_torch", "SurfacePoints"]
 
 
 def _f32(a) -> np.ndarray:
@@ -73,11 +73,20 @@ def render_lumitexels(points: SurfacePoints, rig: Rig, theta, *, backend: str = 
     return res[:, 0] if grey else res
 
 
-def _render_numba(points, rig, theta, visibility, out):
+def render_diffuse_specular(points: SurfacePoints, rig: Rig, theta, visibility=None) -> np.ndarray:
+    """``(P, 2, L)`` float32: per LED the diffuse response per unit ``rho_d / pi`` and the specular
+    response, so that the lumitexel of channel c is ``rho_d[:, c] / pi * out[:, 0] + out[:, 1]``.
+
+    For the simulator: photos of RGB points need two pattern products per point instead of three.
+    """
+    return _render_numba(points, rig, theta, visibility, None, split=True)
+
+
+def _render_numba(points, rig, theta, visibility, out, split=False):
     soa, mode, exponent, table = _rig_cache.get(rig)
     world = points.rotated(theta)
     rho_d = _f32(points.rho_d_channels)
-    shape = (len(points), rho_d.shape[1], rig.n_leds)
+    shape = (len(points), 2 if split else rho_d.shape[1], rig.n_leds)
     if out is None:
         out = np.empty(shape, dtype=np.float32)
     elif out.shape != shape or out.dtype != np.float32 or not out.flags.c_contiguous:
@@ -92,7 +101,7 @@ def _render_numba(points, rig, theta, visibility, out):
         lumitexel_kernel(
             _f32(world.position), _f32(world.normal), _f32(world.tangent), rho_d, _f32(points.rho_s),
             _f32(points.alpha_x), _f32(points.alpha_y), _f32(rig.camera.center),
-            soa["px"], soa["py"], soa["pz"], soa["nx"], soa["ny"], soa["nz"], soa["e"], mode, exponent, table, vis, out)
+            soa["px"], soa["py"], soa["pz"], soa["nx"], soa["ny"], soa["nz"], soa["e"], mode, exponent, table, vis, split, out)
     return out
 
 

@@ -140,3 +140,15 @@ def test_visibility_and_out_buffer(rng):
     assert np.all(rel_error(a, b) <= fast_tolerance(pts))
     with pytest.raises(ValueError, match="out must be"):
         render_lumitexels(pts, rig, 0.3, out=np.empty((8, rig.n_leds), np.float32))
+
+
+def test_diffuse_specular_split(rng):
+    from lumimvs.render.lumitexel import render_diffuse_specular
+
+    rig = get_preset("lightstage-lite")
+    pts = random_points(rng, 12, channels=3)
+    vis = (rng.uniform(size=(12, rig.n_leds)) > 0.3).astype(np.float32)
+    ds = render_diffuse_specular(pts, rig, 0.9, visibility=vis)
+    rgb = render_lumitexels(pts, rig, 0.9, visibility=vis)
+    rebuilt = pts.rho_d[:, :, None] / np.pi * ds[:, None, 0] + ds[:, None, 1]
+    np.testing.assert_allclose(rebuilt, rgb, rtol=1e-5, atol=1e-7 * np.abs(rgb).max())
