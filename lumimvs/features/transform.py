@@ -1,0 +1,183 @@
+"""Photos -> per-pixel feature maps for the MVS: the learned transform, or a baseline image.
+
+``method="features"`` (the paper): per view, the network's measurements are rebuilt from the pos/neg
+pattern photos per colour channel, the network runs on the object's pixels in memory-bounded
+batches, the per-channel features are concatenated (3 x 16 = 48-d for RGB), and a PCA over all
+pixels of all views reduces them to ``pca_components`` channels. ``"fullon"``: the full-on photo
+(grey). ``"albedo-normal"``: diffuse albedo + object-frame normal from photometric stereo with
+the six face photos.
+
+Output folder::
+
+    OUT/features/NN.npy     (H, W, C) float32 feature map, 0 off the mask
+    OUT/features/NN.png     the first three channels as colour, for people
+    OUT/features/pca.json   the PCA (features method)
+    OUT/masks/NN.png        the object mask used (8-bit)
+    OUT/features/config.json
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from lumimvs.capture.format import Capture, load_capture
+from lumimvs.errors import LumimvsError
+from lumimvs.features.pca import PCA, fit_pca
+from lumimvs.io.files import atomic_path, write_json_atomic
+from lumimvs.io.images import write_png
+
+METHODS = ("features", "fullon", "albedo-normal")
+
+
+@dataclass
+class FeatureConfig:
+    """How to turn a capture into feature maps."""
+
+    method: str = "features"
+    """``features`` (learned transform + PCA), ``fullon`` or ``albedo-normal`` (baselines)."""
+    model: str | None = None
+    """Model folder for ``features``."""
+    pca_components: int = 4
+    """Channels kept by the PCA (the paper: 4)."""
+    batch: int = 16384
+    """Pixels per network forward pass (memory: ~batch x 1024 x 4 bytes per layer)."""
+    device: str = "auto"
+    """``auto`` (CUDA if available), ``cpu`` or ``cuda``."""
+    measurement_noise: float = 0.0
+    """Multiply the rebuilt measurements by N(1, sigma) (the paper's robustness study)."""
+    seed: int = 0
+    """Seed of ``measurement_noise`` and of the PCA subsample."""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise LumimvsError("--device cuda: no CUDA device is available")
+    return torch.device(name)
+
+
+def estimate_mask(photos: np.ndarray) -> np.ndarray:
+    """Object mask ``(H, W)`` from photos ``(n, H, W, C)``: Otsu's threshold of log total brightness."""
+    s = np.log1p(photos.sum(axis=(0, 3)) / max(photos.mean(), 1e-30))
+    return s > otsu_threshold(s.ravel())
+
+
+def otsu_threshold(x: np.ndarray, bins: int = 256) -> float:
+    """The threshold maximising the between-class variance of ``x`` (Otsu 1979)."""
+    hist, edges = np.histogram(x, bins=bins)
+    p = hist / max(hist.sum(), 1)
+    centres = (edges[:-1] + edges[1:]) / 2
+    w0 = np.cumsum(p)
+    mu = np.cumsum(p * centres)
+    w1 = 1 - w0
+    between = ((mu[-1] * w0 - mu) ** 2 / np.maximum(w0 * w1, 1e-30))[:-1]
+    # well-separated classes give a plateau of equal maxima: take its middle, not its first bin
+    best = np.flatnonzero(between >= between.max() * (1 - 1e-9))
+    return float(centres[best].mean())
+
+
+def view_mask(capture: Capture, v: int) -> np.ndarray:
+    m = capture.mask(v)
+    if m is None:
+        set_name = capture.pattern_sets[0].name
+        m = estimate_mask(capture.photos(v, set_name))
+    if not m.any():
+        raise LumimvsError(f"{capture.view_dir(v)}: the object mask is empty")
+    return m
+
+
+def transform_measurements(net, meas: np.ndarray, view_spec: np.ndarray, batch: int, device: torch.device) -> np.ndarray:
+    """Measurements ``(N, C, m)`` of one view -> features ``(N, C * d)`` (per channel, concatenated)."""
+    n, C, m = meas.shape
+    d = net.config.out_dim()
+    out = np.empty((n, C, d), np.float32)
+    view = torch.as_tensor(view_spec, dtype=torch.float32, device=device)
+    flat = meas.reshape(n * C, m)
+    with torch.inference_mode():
+        for s in range(0, n * C, batch):
+            x = torch.as_tensor(flat[s:s + batch], dtype=torch.float32, device=device)
+            f = net.features_from_measurements(*net.split_measurements(x), view)
+            out.reshape(n * C, d)[s:s + batch] = f.cpu().numpy()
+    return out.reshape(n, C * d)
+
+
+def _preview(path: Path, fmap: np.ndarray, mask: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+    """First three channels mapped to [0, 1] by fixed per-channel ranges (same colours in all views)."""
+    k = min(3, fmap.shape[2])
+    img = np.zeros(mask.shape + (3,), np.float32)
+    img[..., :k] = np.clip((fmap[..., :k] - lo[:k]) / np.maximum(hi[:k] - lo[:k], 1e-12), 0, 1)
+    if k == 1:
+        img[..., 1] = img[..., 2] = img[..., 0]
+    img[~mask] = 0
+    write_png(path, (img * 255 + 0.5).astype(np.uint8))
+
+
+def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
+        progress: bool = True) -> Path:
+    """Write ``OUT/features/NN.npy`` for every view of the capture; returns ``OUT/features``."""
+    if cfg.method not in METHODS:
+        raise LumimvsError(f"unknown method {cfg.method!r}; use one of {', '.join(METHODS)}")
+    capture = load_capture(capture_dir)
+    out = Path(out_dir)
+    fdir, mdir = out / "features", out / "masks"
+    done = fdir / "config.json"
+    if done.exists() and not overwrite:
+        return fdir  # finished earlier (config.json is written last)
+    fdir.mkdir(parents=True, exist_ok=True)
+    mdir.mkdir(parents=True, exist_ok=True)
+    V = capture.num_views
+    masks = [view_mask(capture, v) for v in range(V)]
+    rng = np.random.default_rng(cfg.seed)
+    per_view: list[np.ndarray] = []
+    pca: PCA | None = None
+    if cfg.method == "features":
+        from lumimvs.model.network import load_model
+
+        if not cfg.model:
+            raise LumimvsError("the features method needs a model (--model)")
+        device = resolve_device(cfg.device)
+        net = load_model(cfg.model, rig=capture.rig).to(device).eval()
+        if not capture.has_set("model"):
+            raise LumimvsError(f"{capture.root}: no 'model' pattern set to rebuild measurements from")
+        for v in tqdm(range(V), desc="features", unit="view", disable=not progress):
+            meas = capture.measurements(v, "model")[masks[v]]           # (N, C, m)
+            if cfg.measurement_noise > 0:
+                meas = meas * rng.normal(1.0, cfg.measurement_noise, size=meas.shape).astype(np.float32)
+            theta = capture.theta(v)
+            per_view.append(transform_measurements(net, meas, np.array([np.cos(theta), np.sin(theta)]), cfg.batch, device))
+        pca = fit_pca(np.concatenate(per_view), cfg.pca_components, seed=cfg.seed)
+        per_view = [pca.transform(f) for f in per_view]
+        pca.save(fdir / "pca.json")
+    else:
+        from lumimvs.baselines.albedo_normal import albedo_normal_image
+        from lumimvs.baselines.fullon import fullon_image
+
+        for v in tqdm(range(V), desc=cfg.method, unit="view", disable=not progress):
+            img = fullon_image(capture, v) if cfg.method == "fullon" else albedo_normal_image(capture, v, masks[v])
+            per_view.append(img[masks[v]])
+    allf = np.concatenate(per_view)
+    lo, hi = np.percentile(allf, 1, axis=0), np.percentile(allf, 99, axis=0)
+    H, W = masks[0].shape
+    for v in range(V):
+        fmap = np.zeros((H, W, allf.shape[1]), np.float32)
+        fmap[masks[v]] = per_view[v]
+        with atomic_path(fdir / f"{v:02d}.npy") as tmp:
+            np.save(tmp, fmap)
+        _preview(fdir / f"{v:02d}.png", fmap, masks[v], lo, hi)
+        write_png(mdir / f"{v:02d}.png", masks[v].astype(np.uint8) * 255)
+    doc = {"method": cfg.method, "config": cfg.to_dict(), "capture": str(capture.root), "views": V,
+           "channels": int(allf.shape[1]), "pixels": int(len(allf))}
+    if pca is not None:
+        doc["pca_explained_fraction"] = pca.to_dict()["explained_fraction"]
+    write_json_atomic(done, doc)
+    return fdir

@@ -1,0 +1,80 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from lumimvs.capture.format import load_capture
+from lumimvs.capture.simulate import SimulateConfig, run as simulate
+from lumimvs.errors import LumimvsError
+from lumimvs.features.transform import FeatureConfig, estimate_mask, otsu_threshold, run
+from lumimvs.model import FeatureNet, NetworkConfig, load_model, save_model
+from lumimvs.rig import get_preset
+
+from helpers import SMALL_CAPTURE
+
+
+@pytest.fixture(scope="module")
+def model_capture(tmp_path_factory):
+    root = tmp_path_factory.mktemp("feat")
+    rig = get_preset("lightstage-lite")
+    torch.manual_seed(0)
+    save_model(FeatureNet(NetworkConfig(n_leds=rig.n_leds)), root / "model", {"rig_fingerprint": rig.fingerprint()})
+    cap = simulate(SimulateConfig(scene="painted-egg", patterns=("model", "fullon", "faces"), model=str(root / "model"),
+                                  **{**SMALL_CAPTURE, "views": 3}), root / "cap", progress=False)
+    return root, cap
+
+
+def test_features_equal_the_network_on_rebuilt_measurements(model_capture):
+    root, cap_dir = model_capture
+    fdir = run(FeatureConfig(model=str(root / "model"), pca_components=4), cap_dir, root / "rec", progress=False)
+    cap = load_capture(cap_dir)
+    net = load_model(root / "model")
+    pca = json.loads((fdir / "pca.json").read_text())
+    mean, comps = np.array(pca["mean"]), np.array(pca["components"])
+    v = 2
+    fmap = np.load(fdir / f"{v:02d}.npy")
+    mask = cap.mask(v)
+    assert fmap.shape == (94, 128, 4) and fmap.dtype == np.float32
+    assert np.all(fmap[~mask] == 0) and np.abs(fmap[mask]).max() > 0
+    # independent path: the network on the capture's measurements, per channel, then the PCA
+    meas = torch.as_tensor(cap.measurements(v, "model")[mask])            # (N, 3, 8)
+    th = cap.theta(v)
+    with torch.no_grad():
+        view = torch.tensor([np.cos(th), np.sin(th)], dtype=torch.float32)
+        f = net.features_from_measurements(meas[..., :3], meas[..., 3:], view)   # 3 sensitive + 5 insensitive
+    expected = (f.reshape(len(f), -1).numpy() - mean) @ comps.T            # 48-d -> 4
+    np.testing.assert_allclose(fmap[mask], expected, atol=1e-4 * np.abs(expected).max())
+    assert (fdir.parent / "masks" / "02.png").exists() and (fdir / "02.png").exists()
+    assert json.loads((fdir / "config.json").read_text())["channels"] == 4
+
+
+def test_baselines_and_rerun_skips(model_capture):
+    root, cap_dir = model_capture
+    for method, channels in (("fullon", 1), ("albedo-normal", 6)):
+        fdir = run(FeatureConfig(method=method), cap_dir, root / method, progress=False)
+        assert np.load(fdir / "00.npy").shape == (94, 128, channels)
+    mtime = (fdir / "00.npy").stat().st_mtime_ns
+    run(FeatureConfig(method="albedo-normal"), cap_dir, root / "albedo-normal", progress=False)
+    assert (fdir / "00.npy").stat().st_mtime_ns == mtime
+
+
+def test_errors(model_capture, tmp_path):
+    root, cap_dir = model_capture
+    with pytest.raises(LumimvsError, match="needs a model"):
+        run(FeatureConfig(), cap_dir, tmp_path / "x", progress=False)
+    with pytest.raises(LumimvsError, match="unknown method"):
+        run(FeatureConfig(method="sift"), cap_dir, tmp_path / "y", progress=False)
+    other = get_preset("lightstage-paper")
+    save_model(FeatureNet(NetworkConfig(n_leds=other.n_leds)), tmp_path / "m2", {"rig_fingerprint": other.fingerprint()})
+    with pytest.raises(LumimvsError, match="rig"):
+        run(FeatureConfig(model=str(tmp_path / "m2")), cap_dir, tmp_path / "z", progress=False)
+
+
+def test_mask_estimation_without_capture_masks(rng):
+    # a bright disc on a dark, noisy background
+    yy, xx = np.mgrid[0:60, 0:80]
+    disc = (yy - 30) ** 2 + (xx - 40) ** 2 < 15**2
+    photos = np.where(disc, 0.5, 0.001)[None, ..., None] * rng.uniform(0.5, 1.5, (3, 60, 80, 3))
+    assert np.mean(estimate_mask(photos) == disc) > 0.99
+    assert 0.3 < otsu_threshold(np.concatenate([rng.normal(0, 0.05, 1000), rng.normal(1, 0.05, 1000)])) < 0.7
