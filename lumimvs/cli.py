@@ -106,6 +106,9 @@ def demo(out, rig_spec):
 from lumimvs.capture.commands import register as _register_capture  # noqa: E402
 
 _register_capture(cli)
+from lumimvs.features.commands import register as _register_features  # noqa: E402
+
+_register_features(cli)
 
 
 def main(argv=None) -> int:

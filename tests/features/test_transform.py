@@ -78,3 +78,13 @@ def test_mask_estimation_without_capture_masks(rng):
     photos = np.where(disc, 0.5, 0.001)[None, ..., None] * rng.uniform(0.5, 1.5, (3, 60, 80, 3))
     assert np.mean(estimate_mask(photos) == disc) > 0.99
     assert 0.3 < otsu_threshold(np.concatenate([rng.normal(0, 0.05, 1000), rng.normal(1, 0.05, 1000)])) < 0.7
+
+
+def test_cli(model_capture, tmp_path, capsys):
+    from lumimvs.cli import main
+
+    root, cap_dir = model_capture
+    assert main(["features", str(cap_dir), "--out", str(tmp_path / "rec"), "--method", "fullon"]) == 0
+    assert (tmp_path / "rec" / "features" / "00.npy").exists()
+    assert main(["features", str(tmp_path / "nothing"), "--out", str(tmp_path / "rec2")]) == 2
+    assert "capture.json" in capsys.readouterr().err
