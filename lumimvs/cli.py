@@ -104,11 +104,11 @@ def demo(out, rig_spec):
 # ------------------------------------------------------- stage commands
 # Each stage module with commands exposes register(cli); add one line per module here.
 from lumimvs.capture.commands import register as _register_capture  # noqa: E402
-
-_register_capture(cli)
 from lumimvs.features.commands import register as _register_features  # noqa: E402
+from lumimvs.train.commands import register as _register_train  # noqa: E402
 
-_register_features(cli)
+for _register in (_register_capture, _register_features, _register_train):
+    _register(cli)
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,177 @@
+"""``lumimvs train``, ``lumimvs evaluate-model`` and ``lumimvs patterns``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from lumimvs.errors import LumimvsError
+
+
+def _rig_for_model(model_dir: Path, card: dict, rig_spec: str | None):
+    """The rig to use a model with: ``--rig`` if given, else the card's (a preset or an existing rig.json)."""
+    from lumimvs.rig import PRESETS, load_rig
+
+    if rig_spec is not None:
+        return load_rig(rig_spec)
+    for cand in (card.get("rig_spec"), card.get("rig_name")):
+        if isinstance(cand, str) and (cand in PRESETS or Path(cand).is_file()):
+            return load_rig(cand)
+    raise LumimvsError(f"{model_dir / 'model.json'}: the model's rig {card.get('rig_name')!r} is not a preset "
+                       "and its rig.json is not at hand; pass --rig RIG.json")
+
+
+def _model_folder(path: Path) -> Path:
+    """A model folder, or a training run folder (RUN -> RUN/model)."""
+    if not (path / "model.json").exists() and (path / "model" / "model.json").is_file():
+        return path / "model"
+    return path
+
+
+def _load(model_dir: Path, rig_spec: str | None):
+    from lumimvs.model import load_model, read_model_card
+
+    model_dir = _model_folder(model_dir)
+    card = read_model_card(model_dir)
+    rig = _rig_for_model(model_dir, card, rig_spec)
+    return load_model(model_dir, rig=rig), rig
+
+
+def register(cli: click.Group) -> None:
+    """Add the training-stage commands to the ``lumimvs`` group."""
+
+    @cli.command("train")
+    @click.option("--rig", "rig_spec", metavar="PRESET|RIG.json", default=None,
+                  help="Rig to train for (required for a new run; taken from the run with --resume).")
+    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
+    @click.option("--steps", type=click.IntRange(min=1), default=None,
+                  help="Total steps, split 1:1:3 over the phases like the paper's 100K+100K+300K "
+                       "(a single-branch model: all joint). Default: the paper's 500K.")
+    @click.option("--steps-sensitive", type=click.IntRange(min=0), default=None, help="Steps of phase 1 (overrides --steps).")
+    @click.option("--steps-insensitive", type=click.IntRange(min=0), default=None, help="Steps of phase 2 (overrides --steps).")
+    @click.option("--steps-joint", type=click.IntRange(min=0), default=None, help="Steps of phase 3 (overrides --steps).")
+    @click.option("--k", type=click.IntRange(min=2), default=None, help="Point pairs per batch (default 25).")
+    @click.option("--lr", type=float, default=None, help="Adam learning rate (default 1e-4).")
+    @click.option("--lam", type=float, default=None, help="Weight of the combine-layer regulariser (default 3).")
+    @click.option("--m-sensitive", type=click.IntRange(min=0), default=None, help="Measurements of the sensitive branch (default 3).")
+    @click.option("--m-insensitive", type=click.IntRange(min=0), default=None, help="Measurements of the insensitive branch (default 5).")
+    @click.option("--branch", type=click.Choice(["both", "sensitive", "insensitive"]), default=None,
+                  help="Train a single-branch model (Table-1 ablation); default both.")
+    @click.option("--seed", type=click.IntRange(min=0), default=None, help="Seed (default 0).")
+    @click.option("--device", default=None, help="auto (default), cpu or cuda[:N].")
+    @click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads (default: PyTorch's).")
+    @click.option("--checkpoint-every", type=click.IntRange(min=1), default=None, help="Steps between checkpoints (default 1000).")
+    @click.option("--log-every", type=click.IntRange(min=1), default=None, help="Steps between log records (default 100).")
+    @click.option("--eval-batches", type=click.IntRange(min=2), default=None, help="Held-out batches for the final model's card (default 200).")
+    @click.option("--resume", is_flag=True, help="Continue the run in --out exactly where its checkpoint stopped.")
+    @click.option("--overwrite", is_flag=True, help="Delete the run in --out and start over.")
+    @click.option("--quiet", is_flag=True, help="No progress bar.")
+    def train(rig_spec, out, steps, steps_sensitive, steps_insensitive, steps_joint, k, lr, lam, m_sensitive,
+              m_insensitive, branch, seed, device, threads, checkpoint_every, log_every, eval_batches, resume,
+              overwrite, quiet):
+        """Train the photometric feature transform for a rig (pre-train each branch, then jointly).
+
+        Writes RUN/config.json, RUN/log.jsonl, RUN/checkpoints/last.pt and, at the end, the model
+        RUN/model (with its held-out L_main). Ctrl-C stops after the current step and saves a
+        checkpoint; continue with --resume.
+        """
+        from lumimvs.train.trainer import TrainConfig, read_run_config, run, split_steps
+
+        if resume and overwrite:
+            raise click.UsageError("give either --resume or --overwrite, not both")
+        if resume:
+            base = read_run_config(out)
+        else:
+            if rig_spec is None:
+                raise click.UsageError("--rig is required for a new run")
+            base = TrainConfig(rig=rig_spec)
+        d = base.to_dict()
+        net = dict(d["network"] or {})
+        for key, val in (("m_sensitive", m_sensitive), ("m_insensitive", m_insensitive), ("branch", branch)):
+            if val is not None:
+                net[key] = val
+        if not resume and branch in ("sensitive", "insensitive"):
+            net.setdefault("m_insensitive" if branch == "sensitive" else "m_sensitive", 0)
+        d["network"] = net or None
+        if steps is not None:
+            d.update(split_steps(steps, net.get("branch", "both")))
+        for key, val in (("steps_sensitive", steps_sensitive), ("steps_insensitive", steps_insensitive),
+                         ("steps_joint", steps_joint), ("k", k), ("lr", lr), ("lam", lam), ("seed", seed),
+                         ("device", device), ("threads", threads), ("checkpoint_every", checkpoint_every),
+                         ("log_every", log_every), ("eval_batches", eval_batches)):
+            if val is not None:
+                d[key] = val
+        if rig_spec is not None:
+            d["rig"] = rig_spec
+        cfg = TrainConfig.from_dict(d)
+        try:
+            run_dir = run(cfg, out, resume=resume, overwrite=overwrite, progress=not quiet)
+        except KeyboardInterrupt:
+            click.echo(f"interrupted; checkpoint in {out / 'checkpoints' / 'last.pt'}; continue with "
+                       f"lumimvs train --out {out} --resume", err=True)
+            raise click.exceptions.Abort() from None
+        model = run_dir / "model" / "model.json"
+        if model.is_file():
+            card = json.loads(model.read_text())
+            h = card.get("heldout_loss", {})
+            click.echo(f"wrote {run_dir / 'model'}: held-out L_main {h.get('l_main', float('nan')):.2f} "
+                       f"+- {h.get('stderr', float('nan')):.2f} (k = {h.get('k')}, {h.get('batches')} batches)")
+
+    @cli.command("evaluate-model")
+    @click.option("--model", "model_dir", type=click.Path(path_type=Path), required=True,
+                  help="Model folder (or a training run folder: its model/).")
+    @click.option("--rig", "rig_spec", metavar="PRESET|RIG.json", default=None,
+                  help="Rig (default: the model's, if it is a preset or its rig.json exists).")
+    @click.option("--batches", type=click.IntRange(min=2), default=200, show_default=True, help="Held-out batches.")
+    @click.option("--k", type=click.IntRange(min=2), default=25, show_default=True, help="Point pairs per batch.")
+    @click.option("--branch", type=click.Choice(["sensitive", "insensitive", "both"]), default=None,
+                  help="Score one branch's code (default: the model's output).")
+    @click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N].")
+    @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON (the last line).")
+    def evaluate_model_cmd(model_dir, rig_spec, batches, k, branch, device, as_json):
+        """Held-out L_main of a model (the paper's Table 1; uninformative features: about 80.5 at k = 25)."""
+        from lumimvs.train.evaluate import evaluate_model
+        from lumimvs.train.trainer import resolve_device
+
+        net, rig = _load(model_dir, rig_spec)
+        dev = resolve_device(device)
+        try:
+            res = evaluate_model(net.to(dev), rig, n_batches=batches, k=k, branch=branch, device=dev)
+        except ValueError as e:
+            raise LumimvsError(f"{model_dir}: {e}") from None
+        res["model"] = str(model_dir)
+        if as_json:
+            click.echo(json.dumps(res))
+        else:
+            click.echo(f"L_main = {res['l_main']:.2f} +- {res['stderr']:.2f} (k = {k}, {batches} batches, "
+                       f"branch {res['branch']}, rig {rig.name})")
+
+    @cli.command("patterns")
+    @click.option("--model", "model_dir", type=click.Path(path_type=Path), required=True,
+                  help="Model folder (or a training run folder: its model/).")
+    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Folder for the pattern images.")
+    @click.option("--rig", "rig_spec", metavar="PRESET|RIG.json", default=None,
+                  help="Rig (default: the model's, if it is a preset or its rig.json exists).")
+    @click.option("--overwrite", is_flag=True, help="Replace existing files.")
+    def patterns_cmd(model_dir, out, rig_spec, overwrite):
+        """Export a model's lighting patterns for capture (pos/neg 16-bit PNG + .npy, patterns.json)."""
+        from lumimvs.model import export_patterns
+
+        net, rig = _load(model_dir, rig_spec)
+        if net.config.raw_mode:
+            raise LumimvsError(f"{model_dir}: a raw-input model has no lighting patterns")
+        if rig.leds.layout is None:
+            raise LumimvsError(f"rig {rig.name!r} has explicit LED positions without a box layout; "
+                               "cannot draw the pattern images")
+        c = net.config
+        ms = c.m_sensitive if c.has_sensitive else 0
+        mi = c.m_insensitive if c.has_insensitive else 0
+        extra = {
+            "model": str(model_dir), "model_weights_sha256": net.card.get("weights_sha256"),
+            "rig_name": rig.name, "rig_fingerprint": rig.fingerprint(),
+            "branches": {"sensitive": list(range(ms)), "insensitive": list(range(ms, ms + mi))},
+        }
+        path = export_patterns(net.pattern_matrix().detach(), rig.leds.layout, out, overwrite=overwrite, extra=extra)
+        click.echo(f"wrote {c.n_measurements} patterns ({2 * c.n_measurements} images) and {path}")

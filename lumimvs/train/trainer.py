@@ -1,0 +1,598 @@
+"""Training of ``FeatureNet`` on lumitexel pairs rendered on the fly (paper, "Training").
+
+Schedule (paper, "Experiments"; DESIGN.md "Network and training"): three phases run one after the
+other, counted by one global step:
+
+1. ``sensitive``: the intensity-sensitive branch alone (its pattern layer and MLP), loss
+   ``L_main`` on its unit code;
+2. ``insensitive``: the intensity-insensitive branch alone, ``L_main`` on its unit code;
+3. ``joint``: the whole network (both branches and the combine layer), loss
+   ``L_main + lam * ||W_combine||``.
+
+Each phase starts a **fresh Adam** (lr ``TrainConfig.lr``): the phases optimise different parameter
+sets and different losses (the joint phase adds the combine layer and the regulariser), so moment
+estimates of a previous phase describe another problem; the paper pre-trains the branches and then
+trains the complete network as separate trainings. A single-branch model (``network.branch`` =
+``"sensitive"`` / ``"insensitive"``) has no pre-training: all its steps are ``joint`` steps.
+
+Each step draws ``k`` random surface points seen at two turntable angles
+(``lumimvs.render.sampling.sample_training_batch``) from one ``numpy.random.Generator`` and
+multiplies every measurement by ``N(1, noise_sigma)`` from one ``torch.Generator``; both states
+are in the checkpoint, so ``run(..., resume=True)`` continues exactly: a run stopped at step ``s``
+and resumed ends with bit-identical weights to an uninterrupted one (tested on the CPU). That needs
+the same device, the same torch thread count (the matmul reductions depend on it) and the same
+PyTorch build; ``device`` and ``threads`` may be changed on resume, but then the continuation is
+only statistically equivalent. CUDA kernels are not all deterministic.
+
+The run folder::
+
+    RUN/config.json           resolved configuration (+ rig name and fingerprint)
+    RUN/log.jsonl             one record every log_every steps: step, phase, loss, l_main, steps_per_s, ...
+    RUN/checkpoints/last.pt   full state, written atomically every checkpoint_every steps, at the end,
+                              and on Ctrl-C
+    RUN/model/                the final model (lumimvs.model.save_model) with its card, including the
+                              held-out L_main of lumimvs.train.evaluate
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import hashlib
+import io
+import json
+import math
+import shutil
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from lumimvs.errors import FormatError, LumimvsError
+from lumimvs.io.files import (
+    OutputExistsError,
+    atomic_path,
+    write_json_atomic,
+    write_text_atomic,
+)
+from lumimvs.model.loss import e1_loss, total_loss
+from lumimvs.model.network import FeatureNet, NetworkConfig, save_model
+from lumimvs.render.sampling import sample_training_batch
+from lumimvs.train.evaluate import DEFAULT_BATCHES, EVAL_SEED, evaluate_model
+
+PHASES = ("sensitive", "insensitive", "joint")
+CONFIG_FILE = "config.json"
+LOG_FILE = "log.jsonl"
+CHECKPOINT_FILE = "checkpoints/last.pt"
+MODEL_DIR = "model"
+CONFIG_FORMAT = "lumimvs.train-config"
+CHECKPOINT_FORMAT = "lumimvs.checkpoint"
+CHECKPOINT_VERSION = 1
+# A checkpoint file is this magic line, the sha256 (hex) of the payload and a newline, then the
+# torch.save payload: truncation and corruption are caught before unpickling.
+_CKPT_MAGIC = b"LUMIMVS-CKPT-1\n"
+_TRAIN_STREAM = 0x7A1  # second word of the training seed sequence (evaluate uses another)
+#: Fields that may differ when resuming: they do not change the result.
+RUNTIME_FIELDS = ("device", "threads", "checkpoint_every", "log_every")
+#: Share of a total step budget (``--steps N``) given to each phase of a two-branch model: the paper's 100K:100K:300K.
+PHASE_SHARES = {"sensitive": 0.2, "insensitive": 0.2, "joint": 0.6}
+
+
+class CheckpointError(FormatError):
+    """A checkpoint file is missing, truncated, corrupted or of another format."""
+
+
+class ConfigMismatchError(LumimvsError):
+    """``--resume`` with a configuration other than the run's."""
+
+
+@dataclass
+class TrainConfig:
+    """Everything that determines a training run (saved as ``RUN/config.json``)."""
+
+    rig: str = "lightstage-paper"
+    """Rig: a preset name (``lightstage-paper``, ``lightstage-lite``) or the path of a ``rig.json``."""
+
+    steps_sensitive: int = 100_000
+    """Steps of phase 1, the intensity-sensitive branch alone (the paper: 100K). Forced to 0 when that
+    branch is absent or the model has a single branch."""
+
+    steps_insensitive: int = 100_000
+    """Steps of phase 2, the intensity-insensitive branch alone (the paper: 100K). Forced to 0 like
+    ``steps_sensitive``."""
+
+    steps_joint: int = 300_000
+    """Steps of phase 3, the whole network with the combine layer and regulariser (the paper: 300K).
+    The paper's 500K steps in all take about 4-5 hours on 2 CPU cores at 30-35 steps/s."""
+
+    k: int = 25
+    """Point pairs per batch (the paper: 25; L_main of uninformative features is about k ln k)."""
+
+    lr: float = 1e-4
+    """Adam learning rate (the paper: 1e-4); each phase starts a fresh Adam."""
+
+    lam: float = 3.0
+    """Weight of the regulariser ``||W_combine||`` in the joint phase (the paper: 3)."""
+
+    reg_kind: str = "fro"
+    """Reading of the regulariser (``lumimvs.model.loss.regularizer``): ``fro``, ``l1`` or ``rows``."""
+
+    noise_sigma: float = 0.01
+    """Std of the multiplicative ``N(1, sigma)`` measurement noise in training (the paper: 1 %).
+    Copied into the network configuration's ``noise_sigma``."""
+
+    seed: int = 0
+    """Seed of the network initialisation, the training samples and the noise."""
+
+    network: NetworkConfig | dict | None = None
+    """Network shape: a ``NetworkConfig``, or a dict of its fields overriding the defaults, or ``None``
+    (defaults: 3 sensitive + 5 insensitive measurements, 8 + 8 code entries). ``n_leds`` is taken from
+    the rig; a pattern-mode network is required."""
+
+    checkpoint_every: int = 1000
+    """Write ``checkpoints/last.pt`` every this many steps (and always at the end and on Ctrl-C)."""
+
+    log_every: int = 100
+    """Append a record to ``log.jsonl`` every this many steps (mean loss of the steps since the last record)."""
+
+    eval_batches: int = DEFAULT_BATCHES
+    """Batches of the held-out evaluation of the final model (its card's ``heldout_loss``)."""
+
+    device: str = "auto"
+    """``auto`` (CUDA if available, else CPU), ``cpu`` or ``cuda`` (or ``cuda:N``). Rendering is on the CPU.
+    May differ on resume (see the module docstring for what that does to exactness)."""
+
+    threads: int | None = None
+    """``torch.set_num_threads`` for the run; ``None`` keeps PyTorch's default. Keep it for an exact resume."""
+
+    def __post_init__(self):
+        if isinstance(self.network, dict):
+            self.network = dict(self.network)
+
+    # ------------------------------------------------------------------ (de)serialisation
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        if isinstance(self.network, NetworkConfig):
+            d["network"] = self.network.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "<train config>") -> TrainConfig:
+        if not isinstance(d, dict):
+            raise FormatError(source, None, "expected an object")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise FormatError(source, unknown[0], f"unknown field (known: {sorted(known)})")
+        cfg = cls(**d)
+        if isinstance(cfg.network, dict) and "n_leds" in cfg.network:
+            try:
+                cfg.network = NetworkConfig.from_dict(cfg.network)
+            except FormatError as e:
+                raise FormatError(source, f"network.{e.field}" if e.field else "network", e.problem) from None
+        return cfg
+
+    # ------------------------------------------------------------------ checks
+    def validate(self) -> None:
+        """Raise ``FormatError`` naming the offending field."""
+        def bad(fld, problem):
+            raise FormatError("<train config>", fld, problem)
+
+        def int_field(fld, lo):
+            v = getattr(self, fld)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                bad(fld, f"must be an integer >= {lo}, got {v!r}")
+
+        if not isinstance(self.rig, (str, Path)) or not str(self.rig):
+            bad("rig", f"must be a preset name or a rig.json path, got {self.rig!r}")
+        for fld in ("steps_sensitive", "steps_insensitive", "steps_joint", "seed"):
+            int_field(fld, 0)
+        for fld in ("k", "eval_batches"):
+            int_field(fld, 2)
+        for fld in ("checkpoint_every", "log_every"):
+            int_field(fld, 1)
+        for fld, positive in (("lr", True), ("lam", False)):
+            v = getattr(self, fld)
+            if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                    or (v <= 0 if positive else v < 0)):
+                bad(fld, f"must be a finite number {'> 0' if positive else '>= 0'}, got {v!r}")
+        if self.reg_kind not in ("fro", "l1", "rows"):
+            bad("reg_kind", f"must be 'fro', 'l1' or 'rows', got {self.reg_kind!r}")
+        if not (isinstance(self.noise_sigma, (int, float)) and 0 <= self.noise_sigma < 1):
+            bad("noise_sigma", f"must be in [0, 1), got {self.noise_sigma!r}")
+        if not isinstance(self.device, str) or not (self.device in ("auto", "cpu") or self.device.startswith("cuda")):
+            bad("device", f"must be 'auto', 'cpu' or 'cuda[:N]', got {self.device!r}")
+        if self.threads is not None:
+            int_field("threads", 1)
+        if self.network is not None and not isinstance(self.network, (dict, NetworkConfig)):
+            bad("network", "must be a NetworkConfig, a dict of its fields, or null")
+
+    def resolved(self, rig) -> TrainConfig:
+        """A copy with the network configuration complete for ``rig`` and absent phases set to 0."""
+        self.validate()
+        if isinstance(self.network, NetworkConfig):
+            net = self.network.to_dict()
+        else:
+            net = dict(self.network or {})
+        if net.get("raw_inputs") is not None:
+            raise FormatError("<train config>", "network.raw_inputs", "the trainer needs a pattern-mode network "
+                              "(raw-input models are trained on measured data, not on rendered lumitexels)")
+        if net.get("n_leds") not in (None, rig.n_leds):
+            raise FormatError("<train config>", "network.n_leds",
+                              f"is {net['n_leds']} but rig {rig.name!r} has {rig.n_leds} LEDs")
+        net["n_leds"] = rig.n_leds
+        net["noise_sigma"] = float(self.noise_sigma)
+        branch = net.get("branch", "both")
+        if branch == "sensitive":
+            net.setdefault("m_insensitive", 0)
+        elif branch == "insensitive":
+            net.setdefault("m_sensitive", 0)
+        try:
+            netcfg = NetworkConfig.from_dict(net)
+        except FormatError as e:
+            raise FormatError("<train config>", f"network.{e.field}" if e.field else "network", e.problem) from None
+        except TypeError as e:
+            raise FormatError("<train config>", "network", str(e)) from None
+        out = dataclasses.replace(self, network=netcfg, rig=str(self.rig))
+        if netcfg.branch != "both":
+            out.steps_sensitive = out.steps_insensitive = 0
+        return out
+
+    def phase_steps(self) -> dict[str, int]:
+        return {"sensitive": self.steps_sensitive, "insensitive": self.steps_insensitive, "joint": self.steps_joint}
+
+    @property
+    def total_steps(self) -> int:
+        return self.steps_sensitive + self.steps_insensitive + self.steps_joint
+
+
+def split_steps(total: int, branch: str = "both") -> dict[str, int]:
+    """A total step budget -> steps per phase: 1 : 1 : 3 like the paper (100K + 100K + 300K) for a
+    two-branch model, everything in the joint phase for a single-branch model."""
+    if branch != "both":
+        return {"steps_sensitive": 0, "steps_insensitive": 0, "steps_joint": int(total)}
+    s = round(total * PHASE_SHARES["sensitive"])
+    i = round(total * PHASE_SHARES["insensitive"])
+    return {"steps_sensitive": s, "steps_insensitive": i, "steps_joint": int(total) - s - i}
+
+
+def resolve_rig(spec):
+    from lumimvs.rig import load_rig
+
+    return load_rig(str(spec))
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise LumimvsError(f"device {name!r} requested but CUDA is not available (use --device cpu)")
+    return torch.device(name)
+
+
+# --------------------------------------------------------------------------- checkpoints
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """Write ``state`` atomically as magic + sha256 + ``torch.save`` payload."""
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    payload = buf.getvalue()
+    digest = hashlib.sha256(payload).hexdigest().encode()
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        f.write(_CKPT_MAGIC + digest + b"\n")
+        f.write(payload)
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read a checkpoint written by ``save_checkpoint``; ``CheckpointError`` naming the file otherwise."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(path, None, "no such file")
+    data = path.read_bytes()
+    head = len(_CKPT_MAGIC) + 65
+    if len(data) < head or not data.startswith(_CKPT_MAGIC):
+        raise CheckpointError(path, None, "not a lumimvs checkpoint (bad header; truncated or another file?)")
+    digest, payload = data[len(_CKPT_MAGIC):head - 1], data[head:]
+    if hashlib.sha256(payload).hexdigest().encode() != digest:
+        raise CheckpointError(path, None, "checksum mismatch: the file is truncated or corrupted")
+    try:
+        state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - torch raises many types for bad payloads
+        raise CheckpointError(path, None, f"cannot be read ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(path, "format", f"expected {CHECKPOINT_FORMAT!r}")
+    if state.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(path, "version", f"unsupported version {state.get('version')!r}")
+    for key in ("config", "step", "phase", "model", "numpy_rng", "noise_rng"):
+        if key not in state:
+            raise CheckpointError(path, key, "missing")
+    return state
+
+
+# --------------------------------------------------------------------------- the run
+def _phase_params(net: FeatureNet, phase: str) -> list[torch.nn.Parameter]:
+    if phase == "joint":
+        return list(net.parameters())
+    mods = ((net.sensitive_patterns, net.sensitive_mlp) if phase == "sensitive"
+            else (net.insensitive_patterns, net.insensitive_pre, net.insensitive_post))
+    return [p for m in mods if m is not None for p in m.parameters()]
+
+
+def _make_optimizer(params: list[torch.nn.Parameter], lr: float) -> torch.optim.Adam:
+    """Adam, fused where this PyTorch has it for the parameters' device (CPU fused Adam: about 3x
+    faster than the per-tensor loop over the 3.2 M parameters of the default network)."""
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=lr)
+
+
+def _phase_loss(net: FeatureNet, phase: str, x: torch.Tensor, v: torch.Tensor, cfg: TrainConfig):
+    """(total loss, L_main) of one batch ``x (k, 2, L)``, ``v (k, 2, V)``."""
+    if phase == "joint":
+        h = net(x, v)
+        main = e1_loss(h[:, 0], h[:, 1])
+        if net.combine_weight is None or cfg.lam == 0:
+            return main, main
+        total = total_loss(h[:, 0], h[:, 1], net.combine_weight, cfg.lam, cfg.reg_kind)
+        return total, main
+    h = net(x, v, branch=phase)
+    main = e1_loss(h[:, 0], h[:, 1])
+    return main, main
+
+
+def _comparable(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in d.items() if k not in RUNTIME_FIELDS}
+
+
+def _read_run_config(path: Path) -> dict[str, Any]:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise FormatError(path, None, f"cannot be read as JSON ({e})") from None
+    if not isinstance(doc, dict) or doc.get("format") != CONFIG_FORMAT or not isinstance(doc.get("config"), dict):
+        raise FormatError(path, "format", f"expected a {CONFIG_FORMAT!r} document with a 'config' object")
+    return doc
+
+
+def read_run_config(run_dir: str | Path) -> TrainConfig:
+    """The ``TrainConfig`` saved in a run folder's ``config.json``."""
+    path = Path(run_dir) / CONFIG_FILE
+    if not path.is_file():
+        raise FormatError(path, None, "no such file (not a training run folder?)")
+    return TrainConfig.from_dict(_read_run_config(path)["config"], str(path))
+
+
+def _check_same_config(path: Path, saved: dict[str, Any], now: dict[str, Any], what: str) -> None:
+    a, b = _comparable(saved), _comparable(now)
+    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    if diff:
+        details = "; ".join(f"{k}: {a.get(k)!r} in the run, {b.get(k)!r} now" for k in diff[:4])
+        raise ConfigMismatchError(f"{path}: cannot resume with a different {what} ({details}); "
+                                  "start a new run (another --out) or pass the run's settings")
+
+
+class _CleanStop(KeyboardInterrupt):
+    """Ctrl-C taken at a step boundary: the state is consistent and is checkpointed."""
+
+
+class _DeferredInterrupt:
+    """Turn SIGINT into a flag checked between steps, so Ctrl-C stops at a clean step boundary."""
+
+    def __init__(self):
+        self.hit = False
+        self._old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        if self.hit:  # a second Ctrl-C: stop at once, without a checkpoint (the step may be half done)
+            raise KeyboardInterrupt
+        self.hit = True
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
+def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrite: bool = False,
+        progress: bool = True, stop_at: int | None = None) -> Path:
+    """Train a model as ``config`` says into the run folder ``out_dir``; returns ``out_dir``.
+
+    Args:
+        config: the run's configuration (resolved against the rig and saved as ``config.json``).
+        out_dir: the run folder (created).
+        resume: continue the run in ``out_dir`` from ``checkpoints/last.pt`` (from step 0 if the
+            run has no checkpoint yet). The configuration must be the run's, except for
+            ``RUNTIME_FIELDS`` (``ConfigMismatchError`` otherwise).
+        overwrite: delete an existing run in ``out_dir`` (its config, log, checkpoints, model) first.
+        progress: show a tqdm progress bar (loss, phase, steps/s) on stderr.
+        stop_at: stop after this global step (a checkpoint is written, no model): for training in
+            time slices; continue with ``resume=True``.
+
+    The final model is written to ``out_dir/model`` once all steps are done, with a card holding
+    the rig fingerprint and name, the configuration, the steps per phase and the held-out L_main.
+    Ctrl-C stops after the current step, writes a checkpoint and raises ``KeyboardInterrupt``.
+
+    Raises:
+        OutputExistsError: ``out_dir`` holds a run and neither ``resume`` nor ``overwrite`` is given.
+        ConfigMismatchError, CheckpointError, FormatError, RigError: see above.
+    """
+    out_dir = Path(out_dir)
+    cfg_path, log_path, ckpt_path = out_dir / CONFIG_FILE, out_dir / LOG_FILE, out_dir / CHECKPOINT_FILE
+    model_dir = out_dir / MODEL_DIR
+    if resume and overwrite:
+        raise LumimvsError("give either resume or overwrite, not both")
+    exists = any(p.exists() for p in (cfg_path, log_path, ckpt_path, model_dir))
+    if resume and not cfg_path.is_file():
+        raise FormatError(cfg_path, None, "no such file: nothing to resume (not a training run folder?)")
+    if exists and not (resume or overwrite):
+        raise OutputExistsError(f"{out_dir}: holds a training run; pass --resume to continue it or --overwrite to start over")
+
+    rig = resolve_rig(config.rig)
+    cfg = config.resolved(rig)
+    device = resolve_device(cfg.device)  # before anything is written
+    doc = {"format": CONFIG_FORMAT, "version": 1, "config": cfg.to_dict(), "rig_name": rig.name,
+           "rig_fingerprint": rig.fingerprint()}
+
+    ckpt = None
+    if resume:
+        saved = _read_run_config(cfg_path)
+        _check_same_config(cfg_path, saved["config"], doc["config"], "configuration")
+        if saved.get("rig_fingerprint") != doc["rig_fingerprint"]:
+            raise ConfigMismatchError(f"{cfg_path}: the run was trained on rig {saved.get('rig_name')!r} "
+                                      f"(fingerprint {saved.get('rig_fingerprint')}), not on {rig.name!r} "
+                                      f"(fingerprint {doc['rig_fingerprint']}); was its rig.json changed?")
+        if ckpt_path.exists():
+            ckpt = load_checkpoint(ckpt_path)
+            _check_same_config(ckpt_path, ckpt["config"], doc["config"], "configuration")
+    elif exists:  # overwrite
+        for p in (cfg_path, log_path):
+            p.unlink(missing_ok=True)
+        for d in (ckpt_path.parent, model_dir):
+            if d.exists():
+                shutil.rmtree(d)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(cfg_path, doc)
+
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+
+    # --- state: network (seeded init), sample generator, noise generator
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed)
+        net = FeatureNet(cfg.network)
+    noise_gen = torch.Generator(device="cpu")
+    noise_gen.manual_seed(int(np.random.SeedSequence([cfg.seed, _TRAIN_STREAM, 1]).generate_state(1)[0]))
+    rng = np.random.default_rng([cfg.seed, _TRAIN_STREAM])
+    step, ckpt_phase, opt_state = 0, None, None
+    if ckpt is not None:
+        try:
+            net.load_state_dict(ckpt["model"], strict=True)
+            rng.bit_generator.state = ckpt["numpy_rng"]
+            noise_gen.set_state(ckpt["noise_rng"])
+        except (RuntimeError, ValueError, TypeError, KeyError) as e:
+            raise CheckpointError(ckpt_path, None, f"does not fit this run ({type(e).__name__}: {e})") from None
+        step, ckpt_phase, opt_state = int(ckpt["step"]), ckpt["phase"], ckpt.get("optimizer")
+    net.to(device)
+    net.set_generator(noise_gen)
+    net.train()
+
+    # --- the log: on resume, drop records past the checkpoint (they will be written again)
+    if resume and log_path.exists():
+        keep = []
+        for line in log_path.read_text().splitlines():
+            try:
+                if json.loads(line).get("step", 0) <= step:
+                    keep.append(line)
+            except json.JSONDecodeError:
+                break  # a torn last line
+        write_text_atomic(log_path, "".join(l + "\n" for l in keep))
+    elif not log_path.exists():
+        log_path.write_text("")
+
+    phase_steps = cfg.phase_steps()
+    total = cfg.total_steps
+    end_step = total if stop_at is None else min(total, max(int(stop_at), step))
+    bounds, s0 = {}, 0
+    for ph in PHASES:
+        bounds[ph] = (s0, s0 + phase_steps[ph])
+        s0 += phase_steps[ph]
+
+    buf = np.empty((2 * cfg.k, 1, rig.n_leds), np.float32)
+    current = {"phase": ckpt_phase or PHASES[0], "opt": None}
+
+    def checkpoint():
+        opt = current["opt"]
+        save_checkpoint(ckpt_path, {
+            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": doc["config"],
+            "rig_fingerprint": doc["rig_fingerprint"], "step": step, "phase": current["phase"],
+            "model": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
+            "optimizer": None if opt is None else opt.state_dict(),
+            "numpy_rng": rng.bit_generator.state, "noise_rng": noise_gen.get_state(),
+            "saved": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        })
+
+    bar = None
+    if progress and step < end_step:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, initial=step, unit="step", dynamic_ncols=True, desc="train")
+    win_loss, win_main, win_n, win_t0 = 0.0, 0.0, 0, time.perf_counter()
+    try:
+        with _DeferredInterrupt() as intr, open(log_path, "a") as log:
+            for ph in PHASES:
+                lo, hi = bounds[ph]
+                if step >= hi or step >= end_step:
+                    continue
+                opt = _make_optimizer(_phase_params(net, ph), cfg.lr)
+                if opt_state is not None and ckpt_phase == ph and step > lo:
+                    opt.load_state_dict(opt_state)
+                opt_state = None
+                current.update(phase=ph, opt=opt)
+                while step < min(hi, end_step):
+                    batch = sample_training_batch(rig, cfg.k, rng, out=buf)
+                    x = torch.from_numpy(batch.lumitexels).to(device)
+                    v = torch.from_numpy(batch.view_spec).to(device)
+                    loss, main = _phase_loss(net, ph, x, v, cfg)
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+                    step += 1
+                    lv, mv = loss.item(), main.item()
+                    if not math.isfinite(lv):
+                        raise LumimvsError(f"training diverged at step {step} (phase {ph}): loss is {lv}; "
+                                           f"the last good state is {ckpt_path}")
+                    win_loss += lv
+                    win_main += mv
+                    win_n += 1
+                    if step % cfg.log_every == 0 or step == hi or step == end_step:
+                        dt = time.perf_counter() - win_t0
+                        rec = {"step": step, "phase": ph, "loss": win_loss / win_n, "l_main": win_main / win_n,
+                               "steps_per_s": win_n / dt if dt > 0 else None, "n": win_n,
+                               "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+                        log.write(json.dumps(rec) + "\n")
+                        log.flush()
+                        if bar is not None:
+                            bar.set_postfix(phase=ph, loss=f"{rec['loss']:.2f}",
+                                            steps_s=f"{rec['steps_per_s']:.1f}" if rec["steps_per_s"] else "-")
+                        win_loss, win_main, win_n, win_t0 = 0.0, 0.0, 0, time.perf_counter()
+                    if bar is not None:
+                        bar.update(1)
+                    if step % cfg.checkpoint_every == 0:
+                        checkpoint()
+                    if intr.hit:
+                        raise _CleanStop
+        checkpoint()
+    except _CleanStop:
+        checkpoint()
+        if bar is not None:
+            bar.close()
+            bar = None
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+
+    if step < total:
+        return out_dir
+
+    net.eval()
+    ev = evaluate_model(net, rig, n_batches=cfg.eval_batches, k=cfg.k, seed=EVAL_SEED, device=device)
+    card = {
+        "rig_fingerprint": rig.fingerprint(), "rig_name": rig.name, "rig_spec": cfg.rig,
+        "train_config": doc["config"], "steps": {**phase_steps, "total": total},
+        "heldout_loss": {key: ev[key] for key in ("l_main", "stderr", "k", "batches", "seed")},
+        "trained": datetime.date.today().isoformat(),
+    }
+    net.to("cpu")
+    save_model(net, model_dir, card, overwrite=True)
+    return out_dir

@@ -1,0 +1,85 @@
+"""Held-out evaluation: the paper's L_main on a fixed seeded set."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from lumimvs.model import FeatureNet, NetworkConfig, RigMismatchError
+from lumimvs.rig import get_preset
+from lumimvs.train.evaluate import EVAL_SEED, evaluate_model, heldout_rng
+
+K_LN_K = 25 * math.log(25)  # 80.47
+
+
+@pytest.fixture(scope="module")
+def lite():
+    return get_preset("lightstage-lite")
+
+
+def _net(rig, seed=0, **kw):
+    torch.manual_seed(seed)
+    return FeatureNet(NetworkConfig(n_leds=rig.n_leds, **kw))
+
+
+class RandomFeatures(FeatureNet):
+    """Features that ignore the input: independent random unit vectors."""
+
+    def forward(self, lumitexels, view_spec, branch=None):
+        g = torch.Generator().manual_seed(int(lumitexels.sum().item() * 1e6) % (2**31))
+        return F.normalize(torch.randn(*lumitexels.shape[:-1], 16, generator=g), dim=-1)
+
+
+def test_uninformative_features_score_about_k_ln_k(lite):
+    net = RandomFeatures(NetworkConfig(n_leds=lite.n_leds))
+    res = evaluate_model(net, lite, n_batches=100)
+    # exactly k ln k for equal distances; random unit vectors in 16-d: a little above (~81.0)
+    assert K_LN_K - 0.5 < res["l_main"] < K_LN_K + 1.5
+    assert res["k"] == 25 and res["batches"] == 100 and res["seed"] == EVAL_SEED
+
+
+def test_random_init_network_is_near_random(lite):
+    res = evaluate_model(_net(lite), lite, n_batches=50)
+    assert 74.0 < res["l_main"] < 82.0, res  # measured 78.4: an untrained net is barely informative
+    assert 0 < res["stderr"] < 0.5
+
+
+def test_fixed_set_deterministic_and_mode_restored(lite):
+    net = _net(lite)
+    net.train()
+    a = evaluate_model(net, lite, n_batches=5)
+    assert net.training  # restored
+    b = evaluate_model(net, lite, n_batches=5)
+    assert a == b  # eval mode: no noise; the held-out set is fixed
+    c = evaluate_model(net, lite, n_batches=5, seed=EVAL_SEED + 1)
+    assert c["l_main"] != a["l_main"]
+
+
+def test_branch_scores(lite):
+    net = _net(lite)
+    for br in ("sensitive", "insensitive"):
+        res = evaluate_model(net, lite, n_batches=3, branch=br)
+        assert res["branch"] == br and 60 < res["l_main"] < 85
+
+
+def test_heldout_stream_differs_from_training(lite):
+    from lumimvs.train.trainer import _TRAIN_STREAM
+
+    train = np.random.default_rng([EVAL_SEED, _TRAIN_STREAM]).uniform(size=8)
+    held = heldout_rng(EVAL_SEED).uniform(size=8)
+    assert not np.allclose(train, held)
+
+
+def test_model_for_another_rig_is_refused(lite):
+    paper = get_preset("lightstage-paper")
+    with pytest.raises(RigMismatchError, match="1536"):
+        evaluate_model(_net(lite), paper, n_batches=2)
+    raw = FeatureNet(NetworkConfig(raw_inputs=96))
+    with pytest.raises(RigMismatchError, match="raw-input"):
+        evaluate_model(raw, lite, n_batches=2)
+    with pytest.raises(ValueError):
+        evaluate_model(_net(lite), lite, n_batches=1)

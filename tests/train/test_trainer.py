@@ -1,0 +1,226 @@
+"""The trainer: phases, exact resume, checkpoints, run-folder rules, and that training learns."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+import pytest
+import torch
+
+from lumimvs.errors import FormatError, LumimvsError
+from lumimvs.io.files import OutputExistsError
+from lumimvs.model import load_model
+from lumimvs.train import trainer as tr
+from lumimvs.train.trainer import (
+    CheckpointError,
+    ConfigMismatchError,
+    TrainConfig,
+    load_checkpoint,
+    run,
+    split_steps,
+)
+
+LITE = "lightstage-lite"
+
+
+def small_cfg(**kw) -> TrainConfig:
+    """A quick run on the lite rig: 4 + 4 + 8 steps, checkpoints every 3 steps, a log record per step."""
+    base = {"rig": LITE, "steps_sensitive": 4, "steps_insensitive": 4, "steps_joint": 8, "checkpoint_every": 3,
+            "log_every": 1, "eval_batches": 2, "threads": 2, "device": "cpu"}
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def weights(run_dir):
+    return torch.load(run_dir / "model" / "model.pt", weights_only=True)
+
+
+def log_losses(run_dir):
+    return [(r["step"], r["phase"], r["loss"]) for r in map(json.loads, (run_dir / "log.jsonl").read_text().splitlines())]
+
+
+def assert_same_weights(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted small run."""
+    out = tmp_path_factory.mktemp("ref") / "run"
+    run(small_cfg(), out, progress=False)
+    return out
+
+
+def test_run_folder_contents(reference):
+    doc = json.loads((reference / "config.json").read_text())
+    assert doc["format"] == "lumimvs.train-config" and doc["rig_name"] == LITE
+    cfg = doc["config"]
+    assert cfg["network"]["n_leds"] == 1536 and cfg["network"]["noise_sigma"] == 0.01
+    assert (cfg["steps_sensitive"], cfg["steps_insensitive"], cfg["steps_joint"]) == (4, 4, 8)
+    recs = [json.loads(l) for l in (reference / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in recs] == list(range(1, 17))
+    assert [r["phase"] for r in recs] == ["sensitive"] * 4 + ["insensitive"] * 4 + ["joint"] * 8
+    for r in recs:
+        assert set(r) >= {"step", "phase", "loss", "l_main", "steps_per_s"}
+    # the joint loss includes lam * ||W_combine|| (identity init: 3 * 4 = 12 above L_main)
+    assert recs[8]["loss"] - recs[8]["l_main"] == pytest.approx(12.0, abs=0.1)
+    assert recs[0]["loss"] == recs[0]["l_main"]
+    ck = load_checkpoint(reference / "checkpoints" / "last.pt")
+    assert ck["step"] == 16 and ck["phase"] == "joint" and ck["optimizer"] is not None
+    net = load_model(reference / "model")
+    card = net.card
+    assert card["rig_name"] == LITE and card["rig_fingerprint"]
+    assert card["steps"] == {"sensitive": 4, "insensitive": 4, "joint": 8, "total": 16}
+    assert set(card["heldout_loss"]) >= {"l_main", "stderr", "k", "batches"} and card["heldout_loss"]["k"] == 25
+    assert card["train_config"] == cfg and card["trained"]
+
+
+def test_pretraining_phases_touch_only_their_branch(tmp_path):
+    out = tmp_path / "run"
+    run(small_cfg(steps_insensitive=0, steps_joint=0, checkpoint_every=100), out, progress=False)
+    trained = load_model(out / "model")
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        init = tr.FeatureNet(trained.config)
+    a, b = init.state_dict(), trained.state_dict()
+    for k in a:
+        changed = not torch.equal(a[k], b[k])
+        assert changed == k.startswith("sensitive_"), k
+
+
+@pytest.mark.parametrize("stop", [6, 4])  # inside phase 2 (with Adam state) and exactly at a phase boundary
+def test_resume_is_exact(tmp_path, reference, stop):
+    out = tmp_path / "run"
+    run(small_cfg(), out, progress=False, stop_at=stop)
+    assert not (out / "model").exists()
+    assert load_checkpoint(out / "checkpoints" / "last.pt")["step"] == stop
+    # appended log records past the checkpoint (a crash after the last checkpoint) are dropped on resume
+    with open(out / "log.jsonl", "a") as f:
+        f.write(json.dumps({"step": stop + 1, "phase": "x", "loss": 0.0}) + "\n")
+    run(small_cfg(checkpoint_every=5), out, resume=True, progress=False)  # runtime fields may differ
+    assert_same_weights(weights(out), weights(reference))
+    assert log_losses(out) == log_losses(reference)
+
+
+def test_ctrl_c_saves_a_checkpoint_and_resume_is_exact(tmp_path, reference, monkeypatch):
+    out = tmp_path / "run"
+    real = tr.sample_training_batch
+    calls = {"n": 0}
+
+    def sample_and_interrupt(*a, **kw):
+        calls["n"] += 1
+        if calls["n"] == 10:  # Ctrl-C during step 10: the step is finished, then the run stops
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(tr, "sample_training_batch", sample_and_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        run(small_cfg(checkpoint_every=100), out, progress=False)
+    monkeypatch.setattr(tr, "sample_training_batch", real)
+    assert load_checkpoint(out / "checkpoints" / "last.pt")["step"] == 10
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+    run(small_cfg(checkpoint_every=100), out, resume=True, progress=False)
+    assert_same_weights(weights(out), weights(reference))
+
+
+def test_existing_run_needs_resume_or_overwrite(tmp_path):
+    out = tmp_path / "run"
+    cfg = small_cfg(steps_sensitive=1, steps_insensitive=1, steps_joint=1)
+    run(cfg, out, progress=False)
+    with pytest.raises(OutputExistsError, match="--resume"):
+        run(cfg, out, progress=False)
+    run(cfg, out, overwrite=True, progress=False)
+    assert len(log_losses(out)) == 3
+    with pytest.raises(LumimvsError):
+        run(cfg, out, resume=True, overwrite=True, progress=False)
+    run(cfg, out, resume=True, progress=False)  # a finished run: nothing to do, the model is rewritten
+    assert len(log_losses(out)) == 3
+
+
+def test_resume_refuses_another_config(tmp_path):
+    out = tmp_path / "run"
+    run(small_cfg(), out, progress=False, stop_at=2)
+    with pytest.raises(ConfigMismatchError, match="lr"):
+        run(small_cfg(lr=1e-3), out, resume=True, progress=False)
+    with pytest.raises(ConfigMismatchError, match="steps_joint"):
+        run(small_cfg(steps_joint=9), out, resume=True, progress=False)
+
+
+def test_resume_without_a_run(tmp_path):
+    with pytest.raises(FormatError, match="config.json"):
+        run(small_cfg(), tmp_path / "nothing", resume=True, progress=False)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "garbage", "empty"])
+def test_damaged_checkpoint_is_a_clear_error(tmp_path, damage):
+    out = tmp_path / "run"
+    run(small_cfg(), out, progress=False, stop_at=3)
+    ck = out / "checkpoints" / "last.pt"
+    data = ck.read_bytes()
+    if damage == "truncate":
+        ck.write_bytes(data[: len(data) // 2])
+    elif damage == "flip":
+        i = len(data) - 1000
+        ck.write_bytes(data[:i] + bytes([data[i] ^ 0xFF]) + data[i + 1:])
+    elif damage == "garbage":
+        ck.write_bytes(b"not a checkpoint at all" * 10)
+    else:
+        ck.write_bytes(b"")
+    with pytest.raises(CheckpointError) as e:
+        run(small_cfg(), out, resume=True, progress=False)
+    assert str(ck) in str(e.value)
+
+
+def test_config_validation_and_resolution():
+    from lumimvs.rig import get_preset
+
+    rig = get_preset(LITE)
+    with pytest.raises(FormatError, match="lr"):
+        TrainConfig(rig=LITE, lr=0).resolved(rig)
+    with pytest.raises(FormatError, match="k"):
+        TrainConfig(rig=LITE, k=1).resolved(rig)
+    with pytest.raises(FormatError, match="device"):
+        TrainConfig(rig=LITE, device="tpu").resolved(rig)
+    with pytest.raises(FormatError, match="n_leds"):
+        TrainConfig(rig=LITE, network={"n_leds": 10}).resolved(rig)
+    with pytest.raises(FormatError, match="raw_inputs"):
+        TrainConfig(rig=LITE, network={"raw_inputs": 96}).resolved(rig)
+    with pytest.raises(FormatError, match="network.m_sensitive"):
+        TrainConfig(rig=LITE, network={"m_sensitive": -1}).resolved(rig)
+    with pytest.raises(FormatError, match="bogus"):
+        TrainConfig.from_dict({"bogus": 1})
+    single = TrainConfig(rig=LITE, network={"branch": "insensitive"}).resolved(rig)
+    assert single.network.m_sensitive == 0 and single.steps_sensitive == single.steps_insensitive == 0
+    cfg = TrainConfig(rig=LITE, network={"m_sensitive": 5, "m_insensitive": 3}).resolved(rig)
+    back = TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert back.to_dict() == cfg.to_dict()
+    assert split_steps(500_000) == {"steps_sensitive": 100_000, "steps_insensitive": 100_000, "steps_joint": 300_000}
+    assert split_steps(7, "sensitive") == {"steps_sensitive": 0, "steps_insensitive": 0, "steps_joint": 7}
+    assert sum(split_steps(7).values()) == 7
+    d = TrainConfig()
+    assert (d.k, d.lr, d.lam, d.noise_sigma) == (25, 1e-4, 3.0, 0.01)
+    assert d.total_steps == 500_000
+
+
+def test_single_branch_model_trains(tmp_path):
+    out = tmp_path / "run"
+    run(small_cfg(network={"branch": "sensitive"}, steps_joint=3), out, progress=False)
+    net = load_model(out / "model")
+    assert net.config.branch == "sensitive" and net.card["steps"]["total"] == 3
+
+
+def test_short_training_learns(tmp_path):
+    """A few hundred steps on lightstage-lite bring the held-out L_main clearly below random (~78-80.5).
+
+    Measured (lr 1e-3, 80 + 80 + 240 steps): 42.7 +- 0.26 on 200 held-out batches; random init 78.4.
+    """
+    out = tmp_path / "run"
+    cfg = small_cfg(lr=1e-3, checkpoint_every=10_000, log_every=50, eval_batches=100, **split_steps(400))
+    run(cfg, out, progress=False)
+    h = load_model(out / "model").card["heldout_loss"]
+    assert h["l_main"] < 55.0, h
+    assert h["stderr"] < 0.5
