@@ -11,6 +11,7 @@ and quantisation. The result is a capture folder in the format real captures use
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -294,7 +295,13 @@ def _visible_samples(scene: Scene, rig: Rig, depths: dict[int, np.ndarray], spac
     """Dense surface samples (object frame) seen, unoccluded, by at least two views."""
     area = float(scene.mesh.area)
     n = int(min(2_000_000, area / spacing_mm**2))
-    pts, _ = trimesh.sample.sample_surface_even(scene.mesh, n, radius=spacing_mm * 0.7, seed=0)
+    quiet = logging.getLogger("trimesh")
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)  # it warns when the even sampling returns fewer points than asked: expected
+    try:
+        pts, _ = trimesh.sample.sample_surface_even(scene.mesh, n, radius=spacing_mm * 0.7, seed=0)
+    finally:
+        quiet.setLevel(level)
     count = np.zeros(len(pts), int)
     cam = rig.camera
     for v, depth in depths.items():
