@@ -1,0 +1,143 @@
+"""Seconds per reference view of the multi-channel PatchMatch (photometric + geometric pass) at
+512 x 375 (the paper camera at 1/8) with C = 4 and the default settings, and how the time grows
+with pixels, channels and source views (log-log exponents).
+
+The scene is a textured sphere (r = 70 mm) on the turntable, seen by the 24 views. The time is
+measured on a block of pixels at the image centre (a reference mask; the propagation and costs
+are per pixel, so the time is linear in the pixels, which the pixel exponent checks) and scaled to
+the full image; ``seconds_per_view`` is that extrapolation and ``all_views_s`` is 24 times it.
+Target (issue 5): all 24 views in under 10 minutes on the 2-core machine.
+
+    python benchmarks/mvs_speed.py [--quick] [--threads N] [--device cpu|cuda]
+
+The same code runs on CUDA (``--device cuda``); raise ``chunk_size`` there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import best_time, finish, print_table
+
+from lumimvs.mvs import PatchMatchConfig, run_patchmatch
+from lumimvs.rig import Turntable, get_preset
+
+
+def scene(channels: int, device: str, scale: float = 0.125):
+    rig = get_preset("lightstage-paper", scale=scale)
+    cam = rig.camera
+    tt = Turntable.uniform(24)
+    cams = [cam.cam_from_world @ tt.world_from_object(i) for i in range(24)]
+    rng = np.random.default_rng(0)
+    k = rng.normal(size=(channels, 6, 3))
+    k *= (2 * np.pi / rng.uniform(8, 25, (channels, 6, 1))) / np.linalg.norm(k, axis=-1, keepdims=True)
+    ph = rng.uniform(0, 2 * np.pi, (channels, 6))
+    c0, r0 = np.array([0.0, 0.0, 45.0]), 70.0
+    K = cam.K
+    u, v = np.meshgrid(np.arange(cam.width, dtype=float), np.arange(cam.height, dtype=float))
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    imgs, depths = [], []
+    for T in cams:
+        inv = np.linalg.inv(T)
+        d = rays @ inv[:3, :3].T
+        o = inv[:3, 3]
+        oc = o - c0
+        a, b, c = (d * d).sum(-1), 2 * d @ oc, oc @ oc - r0 * r0
+        disc = b * b - 4 * a * c
+        t = np.where(disc > 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), 0)
+        X = o + t[..., None] * d
+        img = 0.5 + 0.5 * np.sin(np.einsum("hwi,cti->hwct", X, k) + ph).mean(-1)
+        img[disc <= 0] = 0
+        imgs.append(torch.from_numpy(img.transpose(2, 0, 1).astype(np.float32)).to(device))
+        depths.append(torch.from_numpy(t.astype(np.float32)).to(device))
+    return K, cams, imgs, depths, (cam.height, cam.width)
+
+
+def block_mask(shape, bh, bw, device):
+    H, W = shape
+    m = torch.zeros(shape, dtype=torch.bool, device=device)
+    y0, x0 = (H - bh) // 2, (W - bw) // 2
+    m[y0:y0 + bh, x0:x0 + bw] = True
+    return m
+
+
+def time_view(K, cams, imgs, depths, mask, cfg, sources):
+    masks = [mask] + [torch.ones_like(mask)] * (len(imgs) - 1)
+
+    def run():
+        r = run_patchmatch(imgs, K, cams, 0, sources, cfg, masks, apply_filter=False)
+        run_patchmatch(imgs, K, cams, 0, sources, cfg, masks, init=(r.depth, r.normal), source_depths=depths)
+        if imgs[0].is_cuda:
+            torch.cuda.synchronize()
+
+    return best_time(run, 1)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="smaller pixel blocks (under a minute)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (default 1: the kernels are many mid-sized ops, and on the shared "
+                         "2-core machine 2 threads measured slower; 0: torch's default)")
+    ap.add_argument("--device", default="cpu")
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    dev = args.device
+    bh, bw = (16, 24) if args.quick else (32, 48)
+    K, cams, imgs, depths, shape = scene(4, dev)
+    H, W = shape
+    cfg = PatchMatchConfig()
+    from lumimvs.mvs import select_source_views
+
+    src4 = select_source_views(cams, 0, 4)
+    mask = block_mask(shape, bh, bw, dev)
+    t = time_view(K, cams, imgs, depths, mask, cfg, src4)
+    px = bh * bw
+    per_view = t * H * W / px
+    rows = [{"what": f"C=4, 4 sources, {px} px block", "s": f"{t:.2f}", "s / 1k px": f"{1000 * t / px:.2f}"}]
+
+    def exponent(xs, ts):
+        return float(np.polyfit(np.log(xs), np.log(ts), 1)[0])
+
+    # pixels
+    t2 = time_view(K, cams, imgs, depths, block_mask(shape, 2 * bh, bw, dev), cfg, src4)
+    e_px = exponent([px, 2 * px], [t, t2])
+    rows.append({"what": f"C=4, 4 sources, {2 * px} px block", "s": f"{t2:.2f}", "s / 1k px": f"{500 * t2 / px:.2f}"})
+    # channels
+    tc = {4: t}
+    for C in (1, 8):
+        Kc, cc, ic, dc, _ = scene(C, dev)
+        tc[C] = time_view(Kc, cc, ic, dc, mask, cfg, src4)
+        rows.append({"what": f"C={C}, 4 sources, {px} px block", "s": f"{tc[C]:.2f}", "s / 1k px": f"{1000 * tc[C] / px:.2f}"})
+    e_c = exponent(sorted(tc), [tc[c] for c in sorted(tc)])
+    # sources
+    ts = {4: t}
+    for S in (2, 8):
+        cs = PatchMatchConfig(num_source_views=S, top_k_views=min(2, S))
+        ts[S] = time_view(K, cams, imgs, depths, mask, cs, select_source_views(cams, 0, S))
+        rows.append({"what": f"C=4, {S} sources, {px} px block", "s": f"{ts[S]:.2f}", "s / 1k px": f"{1000 * ts[S] / px:.2f}"})
+    e_s = exponent(sorted(ts), [ts[s] for s in sorted(ts)])
+    print(f"PatchMatch (photometric + geometric pass), default settings, {W} x {H}, device {dev}, "
+          f"torch threads {torch.get_num_threads()}")
+    print_table(rows, ["what", "s", "s / 1k px"])
+    print_table([{"grows with": "pixels", "exponent": f"{e_px:.2f}"},
+                 {"grows with": "channels (1, 4, 8)", "exponent": f"{e_c:.2f}"},
+                 {"grows with": "source views (2, 4, 8)", "exponent": f"{e_s:.2f}"}], ["grows with", "exponent"])
+    print(f"extrapolated: {per_view:.1f} s per view, {24 * per_view / 60:.1f} min for 24 views (target < 10 min)")
+    finish("mvs_speed", {
+        "seconds_per_view": per_view, "views": 24, "width": W, "height": H, "channels": 4,
+        "all_views_s": 24 * per_view, "measured_pixels": px, "measured_seconds": t, "extrapolated": True,
+        "exponent_pixels": e_px, "exponent_channels": e_c, "exponent_sources": e_s,
+        "device": dev, "quick": args.quick, "config": PatchMatchConfig().to_dict(),
+    })
+
+
+if __name__ == "__main__":
+    main()
