@@ -76,6 +76,8 @@ def point_distances(points, gt_points, gt_visible=None) -> tuple[np.ndarray, np.
 def evaluate_points(points, gt_points, taus: float | Sequence[float] = 1.0, gt_visible=None) -> dict:
     """Metrics of ``points (N, 3)`` against ``gt_points (M, 3)`` (same frame, mm).
 
+    Accuracy, completeness and F-score are fractions in [0, 1] (as the benchmarks' JSON).
+
     Returns ``{"tau": [...], "accuracy": [...], "completeness": [...], "fscore": [...], "n_points",
     "n_gt", "mean_dist_rec_to_gt", "mean_dist_gt_to_rec", "chamfer", "median_dist_rec_to_gt"}``;
     with a single (scalar) ``tau`` the per-tau entries are scalars.
@@ -85,8 +87,8 @@ def evaluate_points(points, gt_points, taus: float | Sequence[float] = 1.0, gt_v
     if not tl or any(t <= 0 for t in tl):
         raise LumimvsError(f"evaluate: taus must be positive, got {tl}")
     d_rec, d_gt = point_distances(points, gt_points, gt_visible)
-    acc = [100.0 * float(np.mean(d_rec <= t)) for t in tl]
-    comp = [100.0 * float(np.mean(d_gt <= t)) for t in tl]
+    acc = [float(np.mean(d_rec <= t)) for t in tl]
+    comp = [float(np.mean(d_gt <= t)) for t in tl]
     f = [0.0 if a + c == 0 else 2 * a * c / (a + c) for a, c in zip(acc, comp)]
     out = {
         "tau": tl[0] if scalar else tl,

@@ -19,7 +19,7 @@ def test_shifted_cloud_accuracy_on_both_sides_of_tau():
     rng = np.random.default_rng(0)
     rec = gt[rng.choice(len(gt), 500, replace=False)] + np.array([0, 0, 0.7])  # 0.7 mm above the surface
     m = evaluate_points(rec, gt, [0.5, 0.69, 0.71, 1.0])
-    assert m["accuracy"] == [0.0, 0.0, 100.0, 100.0]
+    assert m["accuracy"] == [0.0, 0.0, 1.0, 1.0]
     assert m["tau"] == [0.5, 0.69, 0.71, 1.0]
     assert m["n_points"] == 500 and m["n_gt"] == len(gt)
     assert abs(m["mean_dist_rec_to_gt"] - 0.7) < 1e-9 and abs(m["median_dist_rec_to_gt"] - 0.7) < 1e-9
@@ -32,13 +32,13 @@ def test_half_shifted_and_completeness():
     rec[: len(rec) // 2, 2] += 2.0  # half the points 2 mm off
     m = evaluate_points(rec, gt, [1.0, 2.5])
     n_off = len(rec) // 2
-    assert m["accuracy"][0] == pytest.approx(100.0 * (len(rec) - n_off) / len(rec))
-    assert m["accuracy"][1] == 100.0
+    assert m["accuracy"][0] == pytest.approx((len(rec) - n_off) / len(rec))
+    assert m["accuracy"][1] == 1.0
     # completeness: each GT sample whose own copy moved away still has a neighbour within 0.5 mm
     # unless its whole neighbourhood moved; compute it by hand
     kept = rec[n_off:]
     d = np.min(np.linalg.norm(gt[:, None] - kept[None], axis=-1), axis=1)
-    assert m["completeness"][0] == pytest.approx(100.0 * np.mean(d <= 1.0))
+    assert m["completeness"][0] == pytest.approx(np.mean(d <= 1.0))
     a, c = m["accuracy"][0], m["completeness"][0]
     assert m["fscore"][0] == pytest.approx(2 * a * c / (a + c))
 
@@ -46,9 +46,9 @@ def test_half_shifted_and_completeness():
 def test_completeness_uses_visible_samples_only():
     gt = np.array([[0.0, 0, 0], [10.0, 0, 0]])
     rec = np.array([[0.0, 0, 0.2]])
-    assert evaluate_points(rec, gt, 0.5)["completeness"] == 50.0
+    assert evaluate_points(rec, gt, 0.5)["completeness"] == 0.5
     m = evaluate_points(rec, gt, 0.5, gt_visible=[True, False])
-    assert m["completeness"] == 100.0 and m["accuracy"] == 100.0 and m["fscore"] == 100.0
+    assert m["completeness"] == 1.0 and m["accuracy"] == 1.0 and m["fscore"] == 1.0
     assert m["n_gt"] == 1
 
 
@@ -85,6 +85,6 @@ def test_mesh_samples_shifted_square():
     x, y = np.meshgrid(g, g)
     rec = np.stack([x.ravel(), y.ravel(), np.full(x.size, 0.4)], -1)
     m = evaluate_points(rec, gt, [0.38, 0.45])
-    assert m["accuracy"] == [0.0, 100.0]
+    assert m["accuracy"] == [0.0, 1.0]
     with pytest.raises(LumimvsError, match="out of range"):
         sample_mesh_surface(V, np.array([[0, 1, 7]]), 0.1)

@@ -74,7 +74,7 @@ def test_agrees_with_pycolmap(turntable_sphere, tmp_path):
     # and cover it alike (clusters differ in detail: COLMAP visits the views in another order)
     footprint = 480.0 / s["K"][0, 0]
     m = evaluate_points(mine.xyz, ref, 2 * footprint)
-    assert m["accuracy"] > 95 and m["completeness"] > 95, m
+    assert m["accuracy"] > 0.95 and m["completeness"] > 0.95, m
 
 
 def test_fusion_bad_inputs():

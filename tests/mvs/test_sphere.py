@@ -35,7 +35,7 @@ def test_sphere_depth_maps(reconstruction):
     vis = visible_count(gt, gt_n, cams) >= 2
     pts = np.concatenate([backproject(res[i].depth.numpy(), K, cams[i]) for i in range(24)])
     m = evaluate_points(pts, gt, footprint, gt_visible=vis)
-    assert m["accuracy"] > 90 and m["completeness"] > 90, m
+    assert m["accuracy"] > 0.9 and m["completeness"] > 0.9, m
     # the geometric pass + filter keeps most of the object
     kept = np.mean([(res[i].depth > 0).sum().item() / s["views"][i][3].sum() for i in range(24)])
     assert kept > 0.8
@@ -52,7 +52,7 @@ def test_sphere_fused(reconstruction):
     # fusion with COLMAP's 2-pixel reprojection radius merges ~2-pixel discs of every view into
     # one point, so the fused cloud has about one point per 2-3 pixel footprints: its completeness
     # is measured at 2 footprints.
-    assert m["accuracy"][0] > 90, m
-    assert m["completeness"][1] > 90, m
+    assert m["accuracy"][0] > 0.9, m
+    assert m["completeness"][1] > 0.9, m
     assert np.all(pts.views >= 2)
     assert np.allclose(np.linalg.norm(pts.normal, axis=1), 1, atol=1e-6)

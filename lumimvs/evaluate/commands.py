@@ -1,0 +1,63 @@
+"""CLI: ``lumimvs reconstruct`` and ``lumimvs evaluate``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+
+def register(cli: click.Group) -> None:
+    cli.add_command(reconstruct)
+    cli.add_command(evaluate)
+
+
+@click.command()
+@click.argument("capture", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Reconstruction folder.")
+@click.option("--method", type=click.Choice(["features", "fullon", "albedo-normal"]), default="features", show_default=True)
+@click.option("--model", default=None, help="Model folder (features method).")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@click.option("--window-radius", type=int, default=None, help="PatchMatch window radius (COLMAP default 5).")
+@click.option("--iterations", type=int, default=None, help="PatchMatch iterations (COLMAP default 5).")
+@click.option("--no-geom", is_flag=True, help="Skip the geometric-consistency pass.")
+@click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
+def reconstruct(capture, out, method, model, device, window_radius, iterations, no_geom, overwrite):
+    """Capture -> features -> PatchMatch -> fusion: writes OUT/points.ply (object frame, mm)."""
+    from lumimvs.features.transform import FeatureConfig
+    from lumimvs.mvs.patchmatch import PatchMatchConfig
+    from lumimvs.pipeline import ReconstructConfig, run
+
+    pm = {}
+    if window_radius is not None:
+        pm["window_radius"] = window_radius
+    if iterations is not None:
+        pm["num_iterations"] = iterations
+    if no_geom:
+        pm["geom_consistency"] = False
+    cfg = ReconstructConfig(features=FeatureConfig(method=method, model=model, device=device),
+                            patchmatch=PatchMatchConfig(**pm))
+    click.echo(f"wrote {run(cfg, capture, out, overwrite=overwrite)}")
+
+
+@click.command()
+@click.argument("points", type=click.Path(path_type=Path))
+@click.option("--gt", "capture", type=click.Path(path_type=Path), required=True, help="Simulated capture with gt/.")
+@click.option("--tau", "taus", type=float, multiple=True, help="Distance threshold(s), mm (default 1; repeatable).")
+@click.option("--out", type=click.Path(path_type=Path), default=None, help="Folder for metrics.json, errors.ply, errors.png "
+              "(default: next to POINTS).")
+@click.option("--json", "as_json", is_flag=True, help="End with one JSON line (first tau).")
+def evaluate(points, capture, taus, out, as_json):
+    """Accuracy / completeness / F-score of a point cloud against a simulated capture's ground truth."""
+    from lumimvs.evaluate.against_gt import evaluate_reconstruction
+
+    taus = list(taus) or [1.0]
+    m = evaluate_reconstruction(points, capture, taus, out_dir=out or points.parent)
+    for i, t in enumerate(taus):
+        click.echo(f"tau {t:g} mm: accuracy {100 * m['accuracy'][i]:.1f} %  completeness {100 * m['completeness'][i]:.1f} %  "
+                   f"F {100 * m['fscore'][i]:.1f} %  ({m['n_points']} points)")
+    if as_json:
+        click.echo(json.dumps({"accuracy": m["accuracy"][0], "completeness": m["completeness"][0], "fscore": m["fscore"][0],
+                               "tau": taus[0], "n_points": m["n_points"], "taus": taus, "per_tau": {
+                                   "accuracy": m["accuracy"], "completeness": m["completeness"], "fscore": m["fscore"]}}))

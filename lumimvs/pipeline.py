@@ -1,0 +1,119 @@
+"""``lumimvs reconstruct``: capture -> feature maps -> PatchMatch (photometric, geometric) -> fusion.
+
+Each stage writes files into the reconstruction folder and is skipped when its output exists, so
+a killed reconstruction resumes where it stopped (per view for PatchMatch)::
+
+    REC/features/NN.npy, REC/masks/NN.png        lumimvs.features.transform
+    REC/mvs/photometric/{depth,normal}/NN.npy     photometric pass, per view
+    REC/mvs/{depth,normal,cost,colmap,preview}/   geometric pass (the final maps), per view
+    REC/points.ply                                fused points, object frame, with normals, colour, views
+    REC/reconstruct.json                          the resolved configuration (written last)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from lumimvs.capture.format import load_capture
+from lumimvs.errors import LumimvsError
+from lumimvs.features.transform import FeatureConfig, resolve_device
+from lumimvs.features.transform import run as run_features
+from lumimvs.io.files import write_json_atomic
+from lumimvs.io.images import read_image
+from lumimvs.io.ply import write_points_ply
+from lumimvs.mvs.fusion import FusionConfig, fuse
+from lumimvs.mvs.maps import read_maps, write_maps
+from lumimvs.mvs.patchmatch import PatchMatchConfig, run_patchmatch, select_source_views
+from lumimvs.rig.turntable import rotation_z
+
+
+@dataclass
+class ReconstructConfig:
+    """A reconstruction: which features, and the PatchMatch and fusion options."""
+
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    """Feature maps (method, model, PCA channels, device)."""
+    patchmatch: PatchMatchConfig = field(default_factory=PatchMatchConfig)
+    """PatchMatch options (COLMAP's names and defaults)."""
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    """Fusion options (COLMAP's names and defaults)."""
+
+    def to_dict(self) -> dict:
+        return {"features": self.features.to_dict(), "patchmatch": dataclasses.asdict(self.patchmatch),
+                "fusion": dataclasses.asdict(self.fusion)}
+
+
+def cams_from_object(capture) -> list[np.ndarray]:
+    """Per capture view the ``(4, 4)`` object -> camera transform (the turntable turns the object)."""
+    out = []
+    for v in range(capture.num_views):
+        T = np.eye(4)
+        T[:3, :3] = rotation_z(capture.theta(v))
+        out.append(capture.rig.camera.cam_from_world @ T)
+    return out
+
+
+def _colour_images(capture, rec: Path) -> list[np.ndarray]:
+    """Per view an RGB image for the points' colours: the full-on photo if there is one, else the feature preview."""
+    if capture.has_set("fullon"):
+        imgs = [capture.photos(v, "fullon")[0] for v in range(capture.num_views)]
+        hi = float(np.percentile(np.concatenate([i.reshape(-1) for i in imgs]), 99.5)) or 1.0
+        return [np.clip(i / hi, 0, 1) ** (1 / 2.2) for i in imgs]
+    return [read_image(rec / "features" / f"{v:02d}.png") for v in range(capture.num_views)]
+
+
+def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
+        progress: bool = True) -> Path:
+    """Reconstruct a capture into ``out_dir``; returns the path of ``points.ply``."""
+    rec = Path(out_dir)
+    capture = load_capture(capture_dir)
+    fdir = run_features(cfg.features, capture_dir, rec, overwrite=overwrite, progress=progress)
+    V = capture.num_views
+    if V < 2:
+        raise LumimvsError(f"{capture.root}: a reconstruction needs at least two views, the capture has {V}")
+    device = resolve_device(cfg.features.device)
+    images = [torch.from_numpy(np.load(fdir / f"{v:02d}.npy")).permute(2, 0, 1).contiguous().to(device) for v in range(V)]
+    masks = [torch.from_numpy(read_image(rec / "masks" / f"{v:02d}.png") > 127).to(device) for v in range(V)]
+    K = capture.rig.camera.K
+    if capture.rig.camera.has_distortion:
+        raise LumimvsError("PatchMatch needs undistorted photos; this rig's camera has distortion (undistort first)")
+    cams = cams_from_object(capture)
+    pm = cfg.patchmatch
+    sources = {v: select_source_views(cams, v, pm.num_source_views, pm.min_triangulation_angle) for v in range(V)}
+    photo_dir, geo_dir = rec / "mvs" / "photometric", rec / "mvs"
+
+    def done(d: Path, v: int) -> bool:
+        return not overwrite and (d / "depth" / f"{v:02d}.npy").exists() and (d / "normal" / f"{v:02d}.npy").exists()
+
+    bar = tqdm(total=2 * V if pm.geom_consistency else V, desc="patchmatch", unit="pass", disable=not progress)
+    for v in range(V):
+        if not done(photo_dir, v):
+            r = run_patchmatch(images, K, cams, v, sources[v], pm, masks, apply_filter=pm.filter and not pm.geom_consistency)
+            write_maps(photo_dir, f"{v:02d}", r.depth, r.normal, r.cost, colmap=False, previews=False)
+        bar.update(1)
+    if pm.geom_consistency:
+        photo = [read_maps(photo_dir, f"{v:02d}") for v in range(V)]
+        depths = [torch.from_numpy(d).to(device) for d, _ in photo]
+        for v in range(V):
+            if not done(geo_dir, v):
+                init = (depths[v], torch.from_numpy(photo[v][1]).to(device))
+                r = run_patchmatch(images, K, cams, v, sources[v], pm, masks, init=init, source_depths=depths)
+                write_maps(geo_dir, f"{v:02d}", r.depth, r.normal, r.cost)
+            bar.update(1)
+        final_dir = geo_dir
+    else:
+        final_dir = photo_dir
+    bar.close()
+    maps = [read_maps(final_dir, f"{v:02d}") for v in range(V)]
+    pts = fuse([d for d, _ in maps], [n for _, n in maps], K, cams, _colour_images(capture, rec), cfg.fusion)
+    if len(pts) == 0:
+        raise LumimvsError(f"{rec}: fusion produced no points (no view pair agreed); check the depth maps in {final_dir}")
+    ply = write_points_ply(rec / "points.ply", pts.xyz, normal=pts.normal, color=pts.color, views=pts.views)
+    write_json_atomic(rec / "reconstruct.json", {"capture": str(capture.root), "points": len(pts), **cfg.to_dict()})
+    return ply

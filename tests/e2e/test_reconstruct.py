@@ -1,0 +1,53 @@
+"""End to end on a tiny capture: simulate -> features -> PatchMatch -> fusion -> evaluate."""
+
+import json
+
+import numpy as np
+import pytest
+
+from lumimvs.capture.simulate import SimulateConfig, run as simulate
+from lumimvs.cli import main
+from lumimvs.evaluate.against_gt import evaluate_reconstruction
+from lumimvs.features.transform import FeatureConfig
+from lumimvs.mvs.patchmatch import PatchMatchConfig
+from lumimvs.pipeline import ReconstructConfig, run
+
+
+@pytest.fixture(scope="module")
+def textured_capture(tmp_path_factory):
+    out = tmp_path_factory.mktemp("e2e") / "egg"
+    # a textured object seen by 12 views of 128 x 94 pixels: ordinary stereo can match it
+    simulate(SimulateConfig(scene="painted-egg", rig="lightstage-lite", scale=1 / 32, views=12, supersample=1,
+                            shadows=False, noise=False, file_type="tiff", patterns=("fullon",)), out, progress=False)
+    return out
+
+
+def test_fullon_reconstruction_of_a_textured_object(textured_capture, tmp_path, capsys):
+    pm = PatchMatchConfig(window_radius=3, num_iterations=3)
+    cfg = ReconstructConfig(features=FeatureConfig(method="fullon"), patchmatch=pm)
+    ply = run(cfg, textured_capture, tmp_path / "rec", progress=False)
+    m = evaluate_reconstruction(ply, textured_capture, taus=[2.5, 5.0], out_dir=tmp_path / "rec")
+    # a pixel footprint is ~2.4 mm here: most points within one footprint, most of the seen surface covered
+    assert m["n_points"] > 200
+    assert m["accuracy"][0] > 0.8 and m["completeness"][1] > 0.6, m
+    for f in ("metrics.json", "errors.ply", "errors.png", "reconstruct.json", "mvs/depth/00.npy", "mvs/preview/00_depth.png"):
+        assert (tmp_path / "rec" / f).exists(), f
+    # rerun: every stage is found finished, the points are rewritten identically
+    before = ply.read_bytes()
+    assert run(cfg, textured_capture, tmp_path / "rec", progress=False).read_bytes() == before
+    capsys.readouterr()
+    assert main(["evaluate", str(ply), "--gt", str(textured_capture), "--tau", "2.5", "--json"]) == 0
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(last) >= {"accuracy", "completeness", "fscore", "tau", "n_points"}
+    assert last["accuracy"] == pytest.approx(m["accuracy"][0])
+
+
+def test_evaluate_errors(textured_capture, tmp_path, capsys):
+    from lumimvs.io.ply import write_points_ply
+
+    write_points_ply(tmp_path / "empty.ply", np.zeros((0, 3)))
+    assert main(["evaluate", str(tmp_path / "empty.ply"), "--gt", str(textured_capture)]) == 2
+    assert "empty.ply" in capsys.readouterr().err
+    write_points_ply(tmp_path / "one.ply", np.zeros((1, 3)))
+    assert main(["evaluate", str(tmp_path / "one.ply"), "--gt", str(tmp_path)]) == 2
+    assert "gt" in capsys.readouterr().err
