@@ -48,7 +48,7 @@ class SimulateConfig:
     """Pattern sets: ``model`` (pos/neg photos of the model's patterns), ``fullon``, ``faces``,
     and ``matrix`` (the ``pattern_file`` matrix, split into pos/neg like a model's)."""
     model: str | None = None
-    """Model folder whose patterns the ``model`` set photographs."""
+    """Model folder whose patterns the ``model`` set photographs (``None``: the shipped model)."""
     pattern_file: str | None = None
     """``.npy`` pattern matrix ``(m, L)`` for the ``matrix`` set."""
     file_type: str = "png"
@@ -81,9 +81,12 @@ class SimulateConfig:
 
 
 # ----------------------------------------------------------------- patterns
-def _model_patterns(model_dir: str, rig: Rig) -> tuple[np.ndarray, dict]:
+def _model_patterns(model_dir: str | None, rig: Rig) -> tuple[np.ndarray, dict]:
     from lumimvs.model.network import load_model, read_model_card
 
+    from lumimvs.model.network import resolve_model_dir
+
+    model_dir = resolve_model_dir(model_dir)
     net = load_model(model_dir, rig=rig)
     card = read_model_card(model_dir)
     W = net.pattern_matrix().detach().cpu().numpy().astype(np.float64)
@@ -101,8 +104,6 @@ def build_pattern_sets(cfg: SimulateConfig, rig: Rig) -> tuple[list[PatternSet],
     for kind in cfg.patterns:
         if kind in ("model", "matrix"):
             if kind == "model":
-                if not cfg.model:
-                    raise LumimvsError("pattern set 'model' needs --model (a model folder)")
                 W, meta = _model_patterns(cfg.model, rig)
                 prefix = "pattern"
             else:

@@ -42,7 +42,7 @@ class FeatureConfig:
     method: str = "features"
     """``features`` (learned transform + PCA), ``fullon`` or ``albedo-normal`` (baselines)."""
     model: str | None = None
-    """Model folder for ``features``."""
+    """Model folder for ``features`` (``None`` / ``"default"``: the shipped model)."""
     pca_components: int = 4
     """Channels kept by the PCA (the paper: 4)."""
     batch: int = 16384
@@ -143,8 +143,6 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
     if cfg.method == "features":
         from lumimvs.model.network import load_model
 
-        if not cfg.model:
-            raise LumimvsError("the features method needs a model (--model)")
         device = resolve_device(cfg.device)
         net = load_model(cfg.model, rig=capture.rig).to(device).eval()
         if not capture.has_set("model"):

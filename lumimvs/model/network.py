@@ -442,13 +442,31 @@ def read_model_card(directory: str | Path) -> dict[str, Any]:
     return card
 
 
-def load_model(directory: str | Path, rig=None) -> FeatureNet:
+#: The model shipped with lumimvs (``--model default``, and what commands use when given none).
+DEFAULT_MODEL_DIR = Path(__file__).resolve().parents[1] / "models" / "default"
+
+
+def resolve_model_dir(spec: str | Path | None) -> Path:
+    """``None`` or ``"default"`` -> the shipped model; a training run folder -> its ``model/``."""
+    if spec is None or str(spec) == "default":
+        if not (DEFAULT_MODEL_DIR / CARD_FILE).is_file():
+            raise LumimvsError(f"{DEFAULT_MODEL_DIR}: this install ships no default model yet; "
+                               "train one (lumimvs train) and pass --model")
+        return DEFAULT_MODEL_DIR
+    path = Path(spec)
+    if not (path / CARD_FILE).exists() and (path / "model" / CARD_FILE).is_file():
+        return path / "model"
+    return path
+
+
+def load_model(directory: str | Path | None, rig=None) -> FeatureNet:
     """Load a model folder written by ``save_model``, on the CPU, in evaluation mode.
 
     The card is available as ``net.card``. Move the model with ``net.to(device)``.
 
     Args:
-        directory: the model folder.
+        directory: the model folder, a training run folder, or ``None`` / ``"default"`` for the
+            shipped model.
         rig: optional ``lumimvs.rig.rig.Rig`` the model is to be used with; refused
             (``RigMismatchError``) if its ``fingerprint()`` differs from the card's
             ``rig_fingerprint`` or its LED count from the configuration's ``n_leds``.
@@ -457,7 +475,7 @@ def load_model(directory: str | Path, rig=None) -> FeatureNet:
         LumimvsError naming the file: missing, not valid, truncated, checksum mismatch, weights
         that do not fit the configuration, or a rig mismatch.
     """
-    directory = Path(directory)
+    directory = resolve_model_dir(directory)
     json_path, pt_path = directory / CARD_FILE, directory / WEIGHTS_FILE
     card = read_model_card(directory)
     try:

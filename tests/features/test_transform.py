@@ -61,7 +61,8 @@ def test_baselines_and_rerun_skips(model_capture):
 
 def test_errors(model_capture, tmp_path):
     root, cap_dir = model_capture
-    with pytest.raises(LumimvsError, match="needs a model"):
+    # no model given: the shipped one, which is not for this (lite) rig, or a clear "none shipped"
+    with pytest.raises(LumimvsError, match="default model|rig"):
         run(FeatureConfig(), cap_dir, tmp_path / "x", progress=False)
     with pytest.raises(LumimvsError, match="unknown method"):
         run(FeatureConfig(method="sift"), cap_dir, tmp_path / "y", progress=False)

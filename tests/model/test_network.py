@@ -302,3 +302,18 @@ def test_device_follows_inputs_and_loads_on_cpu(tmp_path):
     loaded = load_model(tmp_path)
     assert next(loaded.parameters()).device.type == "cpu"
     assert torch.allclose(loaded(x, v), net(x.cuda(), v.cuda()).cpu(), atol=1e-5)
+
+
+def test_resolve_model_dir(tmp_path):
+    from lumimvs.errors import LumimvsError
+    from lumimvs.model.network import DEFAULT_MODEL_DIR, resolve_model_dir
+
+    (tmp_path / "run" / "model").mkdir(parents=True)
+    (tmp_path / "run" / "model" / "model.json").write_text("{}")
+    assert resolve_model_dir(tmp_path / "run") == tmp_path / "run" / "model"   # a training run folder
+    assert resolve_model_dir(tmp_path / "x") == tmp_path / "x"
+    if (DEFAULT_MODEL_DIR / "model.json").exists():
+        assert resolve_model_dir(None) == resolve_model_dir("default") == DEFAULT_MODEL_DIR
+    else:
+        with pytest.raises(LumimvsError, match="no default model"):
+            resolve_model_dir("default")
