@@ -148,6 +148,18 @@ def register(cli: click.Group) -> None:
             click.echo(f"L_main = {res['l_main']:.2f} +- {res['stderr']:.2f} (k = {k}, {batches} batches, "
                        f"branch {res['branch']}, rig {rig.name})")
 
+    @cli.command("snapshot")
+    @click.option("--run", "run_dir", type=click.Path(path_type=Path), required=True, help="Training run folder.")
+    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Model folder to write.")
+    @click.option("--overwrite", is_flag=True, help="Replace an existing model there.")
+    def snapshot_cmd(run_dir, out, overwrite):
+        """Save the model of a run's latest checkpoint (usable mid-training; the run can still resume)."""
+        from lumimvs.train.trainer import export_snapshot
+
+        path = export_snapshot(run_dir, out, overwrite=overwrite)
+        card = json.loads((path / "model.json").read_text())
+        click.echo(f"wrote {path}: {card['steps']['total']} steps, held-out L_main {card['heldout_loss']['l_main']:.2f}")
+
     @cli.command("patterns")
     @click.option("--model", "model_dir", type=click.Path(path_type=Path), required=True,
                   help="Model folder (or a training run folder: its model/).")

@@ -585,14 +585,47 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
     if step < total:
         return out_dir
 
+    _save_final(net, rig, cfg, doc, phase_steps, step, model_dir, device)
+    return out_dir
+
+
+def _save_final(net, rig, cfg, doc, phase_steps, step, model_dir, device, snapshot_of=None) -> Path:
+    """Evaluate ``net`` on the held-out set and save it with its card."""
     net.eval()
     ev = evaluate_model(net, rig, n_batches=cfg.eval_batches, k=cfg.k, seed=EVAL_SEED, device=device)
+    done = {}
+    left = step
+    for ph in PHASES:  # steps done per phase
+        done[ph] = min(left, phase_steps[ph])
+        left -= done[ph]
     card = {
         "rig_fingerprint": rig.fingerprint(), "rig_name": rig.name, "rig_spec": cfg.rig,
-        "train_config": doc["config"], "steps": {**phase_steps, "total": total},
+        "train_config": doc["config"], "steps": {**done, "total": step},
         "heldout_loss": {key: ev[key] for key in ("l_main", "stderr", "k", "batches", "seed")},
         "trained": datetime.date.today().isoformat(),
     }
+    if snapshot_of is not None:
+        card["snapshot_of"] = {"run": str(snapshot_of), "planned_steps": {**phase_steps, "total": cfg.total_steps}}
     net.to("cpu")
-    save_model(net, model_dir, card, overwrite=True)
+    return save_model(net, model_dir, card, overwrite=True)
+
+
+def export_snapshot(run_dir: str | Path, out_dir: str | Path, overwrite: bool = False) -> Path:
+    """Save the model of a run's latest checkpoint (mid-training) as a model folder with a card
+    (steps done so far, held-out L_main, ``snapshot_of`` naming the run). The run itself is untouched
+    and can be resumed."""
+    run_dir, out_dir = Path(run_dir), Path(out_dir)
+    if (out_dir / "model.json").exists() and not overwrite:
+        raise OutputExistsError(f"{out_dir}: holds a model; pass --overwrite to replace it")
+    cfg = read_run_config(run_dir)
+    rig = resolve_rig(cfg.rig)
+    cfg = cfg.resolved(rig)
+    doc = _read_run_config(run_dir / CONFIG_FILE)
+    ckpt = load_checkpoint(run_dir / CHECKPOINT_FILE)
+    net = FeatureNet(cfg.network)
+    try:
+        net.load_state_dict(ckpt["model"], strict=True)
+    except (RuntimeError, KeyError) as e:
+        raise CheckpointError(run_dir / CHECKPOINT_FILE, None, f"does not fit this run ({e})") from None
+    _save_final(net, rig, cfg, doc, cfg.phase_steps(), int(ckpt["step"]), out_dir, torch.device("cpu"), snapshot_of=run_dir)
     return out_dir

@@ -224,3 +224,24 @@ def test_short_training_learns(tmp_path):
     h = load_model(out / "model").card["heldout_loss"]
     assert h["l_main"] < 55.0, h
     assert h["stderr"] < 0.5
+
+
+def test_snapshot_of_an_unfinished_run(tmp_path):
+    from lumimvs.model import load_model, read_model_card
+    from lumimvs.train.trainer import TrainConfig, export_snapshot, load_checkpoint, run
+
+    cfg = TrainConfig(rig="lightstage-lite", steps_sensitive=4, steps_insensitive=4, steps_joint=8, eval_batches=4,
+                      network={"sensitive_widths": [16, 16], "insensitive_pre_widths": [16, 8],
+                               "insensitive_post_widths": [16]}, checkpoint_every=100, threads=1)
+    run(cfg, tmp_path / "run", progress=False, stop_at=10)
+    assert not (tmp_path / "run" / "model").exists()
+    out = export_snapshot(tmp_path / "run", tmp_path / "snap")
+    card = read_model_card(out)
+    assert card["steps"] == {"sensitive": 4, "insensitive": 4, "joint": 2, "total": 10}
+    assert card["snapshot_of"]["planned_steps"]["total"] == 16
+    net = load_model(out)
+    ckpt = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
+    for k, v in net.state_dict().items():
+        assert (v == ckpt["model"][k]).all()
+    run(cfg, tmp_path / "run", resume=True, progress=False)   # the run continues untouched
+    assert (tmp_path / "run" / "model" / "model.json").exists()
