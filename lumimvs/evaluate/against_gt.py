@@ -14,7 +14,7 @@ import numpy as np
 import trimesh
 
 from lumimvs.errors import FormatError
-from lumimvs.evaluate.geometry import evaluate_points, point_distances, sample_mesh_surface, write_error_ply, write_histogram
+from lumimvs.evaluate.geometry import evaluate_points, sample_mesh_surface, write_error_ply, write_histogram
 from lumimvs.io.files import write_json_atomic
 from lumimvs.io.ply import read_points_ply
 
@@ -39,20 +39,13 @@ def evaluate_reconstruction(points_ply: str | Path, capture_dir: str | Path, tau
     ``metrics.json``, ``errors.ply`` (points coloured by error at the first tau) and ``errors.png``."""
     xyz, _ = read_points_ply(points_ply)
     surface, visible = load_ground_truth(capture_dir)
-    taus = [float(t) for t in taus]
-    d_rec, _ = point_distances(xyz, surface)
-    _, d_gt = point_distances(xyz, visible)
-    acc = [float(np.mean(d_rec <= t)) for t in taus]
-    comp = [float(np.mean(d_gt <= t)) for t in taus]
-    fs = [0.0 if a + c == 0 else 2 * a * c / (a + c) for a, c in zip(acc, comp)]
-    m = {"tau": taus, "accuracy": acc, "completeness": comp, "fscore": fs, "n_points": int(len(xyz)),
-         "n_gt": int(len(visible)), "mean_dist_rec_to_gt": float(d_rec.mean()), "mean_dist_gt_to_rec": float(d_gt.mean()),
-         "points": str(points_ply), "capture": str(capture_dir)}
+    m = evaluate_points(xyz, visible, [float(t) for t in taus], gt_surface=surface)
+    m.update(points=str(points_ply), capture=str(capture_dir))
     if out_dir is not None:
         out = Path(out_dir)
         write_json_atomic(out / "metrics.json", m)
-        write_error_ply(out / "errors.ply", xyz, surface, tau=taus[0])
-        write_histogram(out / "errors.png", xyz, visible, taus, title=Path(points_ply).name)
+        write_error_ply(out / "errors.ply", xyz, surface, tau=m["tau"][0])
+        write_histogram(out / "errors.png", xyz, visible, m["tau"], title=Path(points_ply).name)
     return m
 
 

@@ -73,10 +73,12 @@ def point_distances(points, gt_points, gt_visible=None) -> tuple[np.ndarray, np.
     return d_rec, d_gt
 
 
-def evaluate_points(points, gt_points, taus: float | Sequence[float] = 1.0, gt_visible=None) -> dict:
+def evaluate_points(points, gt_points, taus: float | Sequence[float] = 1.0, gt_visible=None, gt_surface=None) -> dict:
     """Metrics of ``points (N, 3)`` against ``gt_points (M, 3)`` (same frame, mm).
 
     Accuracy, completeness and F-score are fractions in [0, 1] (as the benchmarks' JSON).
+    ``gt_surface`` (dense samples of the whole surface), if given, is what accuracy is measured
+    against, while completeness counts ``gt_points`` (e.g. only the surface the cameras see).
 
     Returns ``{"tau": [...], "accuracy": [...], "completeness": [...], "fscore": [...], "n_points",
     "n_gt", "mean_dist_rec_to_gt", "mean_dist_gt_to_rec", "chamfer", "median_dist_rec_to_gt"}``;
@@ -87,6 +89,8 @@ def evaluate_points(points, gt_points, taus: float | Sequence[float] = 1.0, gt_v
     if not tl or any(t <= 0 for t in tl):
         raise LumimvsError(f"evaluate: taus must be positive, got {tl}")
     d_rec, d_gt = point_distances(points, gt_points, gt_visible)
+    if gt_surface is not None:
+        d_rec, _ = cKDTree(_points(gt_surface, "the ground-truth surface")).query(_points(points, "the reconstruction"), k=1)
     acc = [float(np.mean(d_rec <= t)) for t in tl]
     comp = [float(np.mean(d_gt <= t)) for t in tl]
     f = [0.0 if a + c == 0 else 2 * a * c / (a + c) for a, c in zip(acc, comp)]

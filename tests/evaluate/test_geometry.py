@@ -88,3 +88,14 @@ def test_mesh_samples_shifted_square():
     assert m["accuracy"] == [0.0, 1.0]
     with pytest.raises(LumimvsError, match="out of range"):
         sample_mesh_surface(V, np.array([[0, 1, 7]]), 0.1)
+
+
+def test_accuracy_against_the_whole_surface():
+    # completeness only on the visible half, accuracy against the whole surface
+    gt = np.stack([np.linspace(0, 10, 101), np.zeros(101), np.zeros(101)], 1)
+    rec = gt[::2] + [0.0, 0.0, 0.3]
+    seen = gt[:50]
+    m = evaluate_points(rec, seen, [0.5], gt_surface=gt)
+    assert m["accuracy"] == [1.0]              # every point is near the surface ...
+    assert m["completeness"] == [1.0]          # ... and the visible half is covered
+    assert evaluate_points(rec, seen, [0.5])["accuracy"][0] < 0.6   # without the surface: off-half points count as wrong
