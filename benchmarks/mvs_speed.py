@@ -8,9 +8,12 @@ are per pixel, so the time is linear in the pixels, which the pixel exponent che
 the full image; ``seconds_per_view`` is that extrapolation and ``all_views_s`` is 24 times it.
 Target (issue 5): all 24 views in under 10 minutes on the 2-core machine.
 
-    python benchmarks/mvs_speed.py [--quick] [--threads N] [--device cpu|cuda]
+    python benchmarks/mvs_speed.py [--quick] [--threads N] [--device cpu|cuda] [--backend auto|torch|numba]
 
-The same code runs on CUDA (``--device cuda``); raise ``chunk_size`` there.
+The same code runs on CUDA (``--device cuda``); raise ``chunk_size`` there. On the CPU the cost
+kernel is the fused numba kernel by default (``PatchMatchConfig.backend = "auto"``); the run also
+times the first row with both backends and prints the ratio numba / torch (CPU only). The numba
+kernel's threads follow the torch threads (``--threads``).
 """
 
 from __future__ import annotations
@@ -67,6 +70,11 @@ def block_mask(shape, bh, bw, device):
     return m
 
 
+def warm_up(K, cams, imgs, depths, shape, cfg, sources):
+    """One tiny run, so that loading the numba kernels (compiled and cached on disk) is not timed."""
+    time_view(K, cams, imgs, depths, block_mask(shape, 2, 2, imgs[0].device), cfg, sources)
+
+
 def time_view(K, cams, imgs, depths, mask, cfg, sources):
     masks = [mask] + [torch.ones_like(mask)] * (len(imgs) - 1)
 
@@ -86,6 +94,8 @@ def main(argv=None):
                     help="torch threads (default 1: the kernels are many mid-sized ops, and on the shared "
                          "2-core machine 2 threads measured slower; 0: torch's default)")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--backend", default="auto", choices=["auto", "torch", "numba"],
+                    help="PatchMatchConfig.backend of the table (auto: numba on the CPU, torch elsewhere)")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -93,11 +103,12 @@ def main(argv=None):
     bh, bw = (16, 24) if args.quick else (32, 48)
     K, cams, imgs, depths, shape = scene(4, dev)
     H, W = shape
-    cfg = PatchMatchConfig()
+    cfg = PatchMatchConfig(backend=args.backend)
     from lumimvs.mvs import select_source_views
 
     src4 = select_source_views(cams, 0, 4)
     mask = block_mask(shape, bh, bw, dev)
+    warm_up(K, cams, imgs, depths, shape, cfg, src4)
     t = time_view(K, cams, imgs, depths, mask, cfg, src4)
     px = bh * bw
     per_view = t * H * W / px
@@ -120,22 +131,39 @@ def main(argv=None):
     # sources
     ts = {4: t}
     for S in (2, 8):
-        cs = PatchMatchConfig(num_source_views=S, top_k_views=min(2, S))
+        cs = PatchMatchConfig(num_source_views=S, top_k_views=min(2, S), backend=args.backend)
         ts[S] = time_view(K, cams, imgs, depths, mask, cs, select_source_views(cams, 0, S))
         rows.append({"what": f"C=4, {S} sources, {px} px block", "s": f"{ts[S]:.2f}", "s / 1k px": f"{1000 * ts[S] / px:.2f}"})
     e_s = exponent(sorted(ts), [ts[s] for s in sorted(ts)])
+    # backends: the first row with both (CPU), same run, same machine state
+    comparison = None
+    if dev == "cpu":
+        tb = {}
+        for be in ("torch", "numba"):
+            cb = PatchMatchConfig(backend=be)
+            warm_up(K, cams, imgs, depths, shape, cb, src4)
+            tb[be] = time_view(K, cams, imgs, depths, mask, cb, src4)
+        comparison = {"torch_s": tb["torch"], "numba_s": tb["numba"], "ratio_numba_over_torch": tb["numba"] / tb["torch"],
+                      "torch_seconds_per_view": tb["torch"] * H * W / px, "numba_seconds_per_view": tb["numba"] * H * W / px}
+    backend = cfg.backend if cfg.backend != "auto" else ("numba" if dev == "cpu" else "torch")
     print(f"PatchMatch (photometric + geometric pass), default settings, {W} x {H}, device {dev}, "
-          f"torch threads {torch.get_num_threads()}")
+          f"backend {backend}, torch (and numba) threads {torch.get_num_threads()}")
     print_table(rows, ["what", "s", "s / 1k px"])
     print_table([{"grows with": "pixels", "exponent": f"{e_px:.2f}"},
                  {"grows with": "channels (1, 4, 8)", "exponent": f"{e_c:.2f}"},
                  {"grows with": "source views (2, 4, 8)", "exponent": f"{e_s:.2f}"}], ["grows with", "exponent"])
+    if comparison:
+        print_table([{"backend": be, f"s ({px} px)": f"{comparison[be + '_s']:.2f}",
+                      "s per view": f"{comparison[be + '_seconds_per_view']:.1f}"} for be in ("torch", "numba")],
+                    ["backend", f"s ({px} px)", "s per view"])
+        print(f"ratio numba / torch: {comparison['ratio_numba_over_torch']:.3f}")
     print(f"extrapolated: {per_view:.1f} s per view, {24 * per_view / 60:.1f} min for 24 views (target < 10 min)")
     finish("mvs_speed", {
         "seconds_per_view": per_view, "views": 24, "width": W, "height": H, "channels": 4,
         "all_views_s": 24 * per_view, "measured_pixels": px, "measured_seconds": t, "extrapolated": True,
         "exponent_pixels": e_px, "exponent_channels": e_c, "exponent_sources": e_s,
-        "device": dev, "quick": args.quick, "config": PatchMatchConfig().to_dict(),
+        "device": dev, "quick": args.quick, "backend": backend, "backend_comparison": comparison,
+        "config": cfg.to_dict(),
     })
 
 

@@ -59,6 +59,13 @@ Differences from COLMAP (in addition to the two above):
   fewer than ``filter_min_num_consistent``; COLMAP's consistency graph is not written;
 - ``max_image_size``, ``gpu_index``, ``cache_size`` do not exist: resize the inputs yourself, and the
   device follows the input tensors.
+
+Backends (``PatchMatchConfig.backend``): the cost is computed either by the batched torch code of
+this module (any device) or, for CPU tensors (the default ``"auto"``), by the fused numba kernel of
+``lumimvs.mvs.kernels`` (one pass per pixel and hypothesis: homography, bilinear samples and the
+weighted sums of all sources, without the torch path's per-chunk temporaries). Everything else
+(schedule, random numbers, selection) is this module's torch code, so both backends try the same
+hypotheses and agree up to float rounding (the kernel accumulates in float64).
 """
 
 from __future__ import annotations
@@ -142,6 +149,10 @@ class PatchMatchConfig:
     1.75x slower); raise it on a GPU."""
     seed: int = 0
     """Seed of the random initialisation and refinement."""
+    backend: str = "auto"
+    """Cost kernel: "torch" (batched tensor ops, any device), "numba" (fused CPU kernel of
+    ``lumimvs.mvs.kernels``, CPU tensors only; its threads follow ``torch.get_num_threads()``) or
+    "auto" (numba for CPU tensors, torch elsewhere). The two agree up to float rounding (lumimvs)."""
 
     def __post_init__(self):
         if self.window_radius < 0 or self.window_step < 1:
@@ -155,6 +166,8 @@ class PatchMatchConfig:
             raise LumimvsError("PatchMatchConfig: give both depth_min and depth_max, or neither")
         if self.depth_min is not None and not (0 < self.depth_min < self.depth_max):
             raise LumimvsError(f"PatchMatchConfig: need 0 < depth_min < depth_max, got {self.depth_min}, {self.depth_max}")
+        if self.backend not in ("auto", "torch", "numba"):
+            raise LumimvsError(f"PatchMatchConfig: backend must be 'auto', 'torch' or 'numba', got {self.backend!r}")
 
     @property
     def effective_sigma_spatial(self) -> float:
@@ -276,6 +289,19 @@ class _Context:
             self.dmin, self.dmax = depth_range_from_volume(Tr, config.working_volume_min, config.working_volume_max)
         self.cos_min_tri = math.cos(math.radians(config.min_triangulation_angle))
         self.cos_filter_tri = math.cos(math.radians(config.filter_min_triangulation_angle))
+        if config.backend == "numba" and self.device.type != "cpu":
+            raise LumimvsError(f"PatchMatch: backend 'numba' needs CPU tensors, the images are on {self.device}")
+        self.use_numba = self.device.type == "cpu" and config.backend in ("auto", "numba")
+        self._kernel_inputs = None
+
+    @property
+    def kernel_inputs(self):
+        """The numpy arrays of the numba kernels (built on first use)."""
+        if self._kernel_inputs is None:
+            from lumimvs.mvs import kernels
+
+            self._kernel_inputs = kernels.KernelInputs(self)
+        return self._kernel_inputs
 
     def rays(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """Rays ``K^-1 [x, y, 1]`` (z = 1) of integer or float pixels, shape ``y.shape + (3,)``."""
@@ -413,9 +439,16 @@ def aggregate_costs(ctx: _Context, costs: torch.Tensor, fb: torch.Tensor | None)
     return best.mean(0)
 
 
-def hypothesis_costs(ctx: _Context, y, x, depth, normal) -> torch.Tensor:
+def hypothesis_costs(ctx: _Context, y, x, depth, normal, active=None) -> torch.Tensor:
     """Multi-view costs ``(M, P)`` of ``M`` hypotheses per pixel (``depth (M, P)``, ``normal (M, P, 3)``;
-    ``(P,)`` / ``(P, 3)`` for one), in pixel chunks of ``chunk_size`` sharing the reference statistics."""
+    ``(P,)`` / ``(P, 3)`` for one), in pixel chunks of ``chunk_size`` sharing the reference statistics.
+
+    ``active (M, P)`` (optional): only these entries are needed; the numba backend skips the others
+    (their value is then ``inf``), the torch backend computes everything."""
+    if ctx.use_numba:
+        from lumimvs.mvs import kernels
+
+        return kernels.hypothesis_costs(ctx.kernel_inputs, y, x, depth, normal, active)
     single = depth.dim() == 1
     if single:
         depth, normal = depth[None], normal[None]
@@ -483,7 +516,7 @@ def _select(ctx, y, x, depth, normal, cost, cand_d, cand_n, cand_ok) -> None:
     d = torch.stack(cand_d)  # (M, P)
     n = torch.stack(cand_n)  # (M, P, 3)
     ok = torch.stack(cand_ok)
-    c = hypothesis_costs(ctx, y, x, d, n)
+    c = hypothesis_costs(ctx, y, x, d, n, ok)
     c = torch.where(ok, c, torch.full_like(c, float("inf")))
     best = cost[y, x].clone()
     bd, bn = depth[y, x].clone(), normal[:, y, x].T.clone()
@@ -553,10 +586,15 @@ def filter_maps(ctx: _Context, depth, normal) -> torch.Tensor:
     if ctx.ref_mask is not None:
         sel &= ctx.ref_mask
     y, x = torch.nonzero(sel, as_tuple=True)
-    n = max(1, cfg.chunk_size)
+    n = max(1, y.numel() if ctx.use_numba else cfg.chunk_size)
     for i in range(0, y.numel(), n):
         yy, xx = y[i:i + n], x[i:i + n]
-        c, ct, fb = source_costs(ctx, yy, xx, depth[yy, xx], normal[:, yy, xx].T, with_details=True)
+        if ctx.use_numba:
+            from lumimvs.mvs import kernels
+
+            c, ct, fb = kernels.source_costs_details(ctx.kernel_inputs, yy, xx, depth[yy, xx], normal[:, yy, xx].T)
+        else:
+            c, ct, fb = source_costs(ctx, yy, xx, depth[yy, xx], normal[:, yy, xx].T, with_details=True)
         ok = (c <= 1 - cfg.filter_min_ncc) & (ct <= ctx.cos_filter_tri)
         if ctx.src_depths is not None:
             ok &= fb <= cfg.filter_geom_consistency_max_cost
