@@ -23,11 +23,11 @@ def _rig_for_model(model_dir: Path, card: dict, rig_spec: str | None):
                        "and its rig.json is not at hand; pass --rig RIG.json")
 
 
-def _model_folder(path: Path) -> Path:
-    """A model folder, or a training run folder (RUN -> RUN/model)."""
-    if not (path / "model.json").exists() and (path / "model" / "model.json").is_file():
-        return path / "model"
-    return path
+def _model_folder(path) -> Path:
+    """A model folder, a training run folder (RUN -> RUN/model) or ``default`` (the shipped model)."""
+    from lumimvs.model.network import resolve_model_dir
+
+    return resolve_model_dir(path)
 
 
 def _load(model_dir: Path, rig_spec: str | None):
@@ -120,8 +120,8 @@ def register(cli: click.Group) -> None:
                        f"+- {h.get('stderr', float('nan')):.2f} (k = {h.get('k')}, {h.get('batches')} batches)")
 
     @cli.command("evaluate-model")
-    @click.option("--model", "model_dir", type=click.Path(path_type=Path), required=True,
-                  help="Model folder (or a training run folder: its model/).")
+    @click.option("--model", "model_dir", default="default", show_default=True,
+                  help="Model folder, a training run folder (its model/), or 'default' (the shipped model).")
     @click.option("--rig", "rig_spec", metavar="PRESET|RIG.json", default=None,
                   help="Rig (default: the model's, if it is a preset or its rig.json exists).")
     @click.option("--batches", type=click.IntRange(min=2), default=200, show_default=True, help="Held-out batches.")
@@ -161,8 +161,8 @@ def register(cli: click.Group) -> None:
         click.echo(f"wrote {path}: {card['steps']['total']} steps, held-out L_main {card['heldout_loss']['l_main']:.2f}")
 
     @cli.command("patterns")
-    @click.option("--model", "model_dir", type=click.Path(path_type=Path), required=True,
-                  help="Model folder (or a training run folder: its model/).")
+    @click.option("--model", "model_dir", default="default", show_default=True,
+                  help="Model folder, a training run folder (its model/), or 'default' (the shipped model).")
     @click.option("--out", type=click.Path(path_type=Path), required=True, help="Folder for the pattern images.")
     @click.option("--rig", "rig_spec", metavar="PRESET|RIG.json", default=None,
                   help="Rig (default: the model's, if it is a preset or its rig.json exists).")

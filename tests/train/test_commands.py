@@ -84,7 +84,10 @@ def test_evaluate_model_errors(trained, tmp_path, capsys):
     assert main(["evaluate-model", "--model", str(tmp_path / "missing")]) == 2
     assert "model.json" in capsys.readouterr().err
     assert main(["evaluate-model", "--model", str(trained / "model"), "--batches", "1"]) == 2
-    assert main(["evaluate-model"]) == 2
+    # no --model: the shipped model (or a clear error where a checkout ships none)
+    from lumimvs.model.network import DEFAULT_MODEL_DIR
+
+    assert main(["evaluate-model", "--batches", "2"]) == (0 if (DEFAULT_MODEL_DIR / "model.json").exists() else 2)
 
 
 def test_patterns_export(trained, tmp_path, capsys):

@@ -83,3 +83,21 @@ def test_model_for_another_rig_is_refused(lite):
         evaluate_model(raw, lite, n_batches=2)
     with pytest.raises(ValueError):
         evaluate_model(_net(lite), lite, n_batches=1)
+
+
+def test_shipped_model_loads_on_cpu_and_matches_its_card():
+    import pytest
+
+    from lumimvs.model.network import DEFAULT_MODEL_DIR, load_model
+    from lumimvs.rig import get_preset
+    from lumimvs.train.evaluate import evaluate_model
+
+    if not (DEFAULT_MODEL_DIR / "model.json").exists():
+        pytest.skip("no shipped model in this checkout")
+    rig = get_preset("lightstage-paper")
+    net = load_model("default", rig=rig)
+    card = net.card
+    assert card["rig_name"] == "lightstage-paper" and card["steps"]["total"] > 0
+    ev = evaluate_model(net, rig, n_batches=card["heldout_loss"]["batches"])
+    assert abs(ev["l_main"] - card["heldout_loss"]["l_main"]) < 0.5
+    assert ev["l_main"] < 15  # issue 6's target at 8 measurements
