@@ -18,7 +18,6 @@ network's measurements as ``radiometric_scale * (scale_pos * B_pos - scale_neg *
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from lumimvs.errors import FormatError, LumimvsError
-from lumimvs.io.files import write_json_atomic
+from lumimvs.io.files import read_json_document, write_json_atomic
 from lumimvs.io.images import read_image
 from lumimvs.rig.rig import Rig
 
@@ -214,16 +213,7 @@ def load_capture(root: str | Path) -> Capture:
     """Read and validate ``ROOT/capture.json`` (structure, rig, pattern sets, views)."""
     root = Path(root)
     jpath = root / CAPTURE_JSON
-    if not jpath.is_file():
-        raise FormatError(jpath, None, "no such file (not a capture folder?)")
-    try:
-        d = json.loads(jpath.read_text())
-    except json.JSONDecodeError as e:
-        raise FormatError(jpath, None, f"not valid JSON ({e})") from None
-    if not isinstance(d, dict) or d.get("format") != CAPTURE_FORMAT:
-        raise FormatError(jpath, "format", f"expected {CAPTURE_FORMAT!r}")
-    if d.get("version") != CAPTURE_VERSION:
-        raise FormatError(jpath, "version", f"unsupported version {d.get('version')!r}")
+    d = read_json_document(jpath, CAPTURE_FORMAT, CAPTURE_VERSION, "not a capture folder?")
     rig_spec = _req(d, "rig", jpath, "")
     if isinstance(rig_spec, str):
         rig, rig_file = Rig.load(root / rig_spec), rig_spec

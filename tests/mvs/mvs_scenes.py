@@ -112,3 +112,17 @@ def backproject(depth, K, cam_from_object):
     X = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], -1)
     T = np.asarray(cam_from_object)
     return (X - T[:3, 3]) @ T[:3, :3]
+
+
+def plane_scene(normal, W=64, H=48):
+    """Five cameras around a textured 4-channel plane through (0, 0, 500) with ``normal``.
+
+    Returns ``(K, cams, views)``; ``views[i] = render(...)`` of camera i (image, depth, normal).
+    """
+    K = np.array([[100.0, 0, (W - 1) / 2], [0, 100.0, (H - 1) / 2], [0, 0, 1]])
+    target = np.array([0.0, 0.0, 500.0])
+    eyes = [(0, 0, 0), (-90, 0, 0), (90, 0, 0), (0, -90, 0), (0, 90, 0)]
+    cams = [look_at(np.array(e, float), target) for e in eyes]
+    tex = Texture(np.random.default_rng(0), 4, period=(20, 50))
+    n = np.array(normal, float) / np.linalg.norm(normal)
+    return K, cams, [render(K, c, W, H, plane_intersector(n, n @ target), tex) for c in cams]

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from mvs_scenes import Texture, look_at, plane_intersector, render
+from mvs_scenes import plane_scene
 
 from lumimvs.errors import LumimvsError
 from lumimvs.mvs import PatchMatchConfig, run_patchmatch
@@ -103,13 +103,7 @@ def test_backend_option():
 def test_plane_both_backends():
     """The slanted plane of test_plane: both backends recover it alike (same random numbers)."""
     W, H = 64, 48
-    K = np.array([[100.0, 0, (W - 1) / 2], [0, 100.0, (H - 1) / 2], [0, 0, 1]])
-    target = np.array([0.0, 0.0, 500.0])
-    eyes = [(0, 0, 0), (-90, 0, 0), (90, 0, 0), (0, -90, 0), (0, 90, 0)]
-    cams = [look_at(np.array(e, float), target) for e in eyes]
-    tex = Texture(np.random.default_rng(0), 4, period=(20, 50))
-    n = np.array((0.5, 0.2, 1.0)) / np.linalg.norm((0.5, 0.2, 1.0))
-    views = [render(K, c, W, H, plane_intersector(n, n @ target), tex) for c in cams]
+    K, cams, views = plane_scene((0.5, 0.2, 1.0), W, H)
     gt_d, gt_n = views[0][1], views[0][2]
     out = {}
     for backend in ("torch", "numba"):

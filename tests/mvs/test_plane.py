@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from mvs_scenes import Texture, look_at, plane_intersector, render
+from mvs_scenes import plane_scene
 
 from lumimvs.mvs import PatchMatchConfig, run_patchmatch
 
@@ -10,13 +10,7 @@ from lumimvs.mvs import PatchMatchConfig, run_patchmatch
 @pytest.mark.parametrize("normal", [(0.0, 0.0, 1.0), (0.5, 0.2, 1.0)], ids=["fronto-parallel", "slanted"])
 def test_plane_recovered(normal):
     W, H = 64, 48
-    K = np.array([[100.0, 0, (W - 1) / 2], [0, 100.0, (H - 1) / 2], [0, 0, 1]])
-    target = np.array([0.0, 0.0, 500.0])
-    eyes = [(0, 0, 0), (-90, 0, 0), (90, 0, 0), (0, -90, 0), (0, 90, 0)]
-    cams = [look_at(np.array(e, float), target) for e in eyes]
-    tex = Texture(np.random.default_rng(0), 4, period=(20, 50))
-    n = np.array(normal) / np.linalg.norm(normal)
-    views = [render(K, c, W, H, plane_intersector(n, n @ target), tex) for c in cams]
+    K, cams, views = plane_scene(normal, W, H)
     cfg = PatchMatchConfig(depth_min=300, depth_max=800, window_radius=3, filter=False)
     depth, nrm, cost = run_patchmatch([v[0] for v in views], K, cams, 0, [1, 2, 3, 4], cfg)
     gt_d, gt_n = views[0][1], views[0][2]
