@@ -1,0 +1,1 @@
+"""Readers and writers of public multi-view photometric datasets (DiLiGenT-MV)."""
