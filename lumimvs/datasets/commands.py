@@ -1,0 +1,134 @@
+"""``lumimvs diligent ...``: DiLiGenT-MV data (real or virtual), training for it, reconstruction."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+_ROOT = click.option("--root", type=click.Path(path_type=Path), required=True,
+                     help="DiLiGenT-MV root: the folder holding mvpmsData/ (or mvpmsData itself).")
+_OBJECT = click.option("--object", "obj_name", required=True, help="Object name: bear, buddha, cow, pot2, reading, ...")
+
+
+def register(cli: click.Group) -> None:
+    """Add the ``diligent`` command group to the ``lumimvs`` group."""
+
+    @cli.group("diligent")
+    def diligent():
+        """DiLiGenT-MV: read the benchmark, write a virtual one, train and reconstruct for it."""
+
+    @diligent.command("synth")
+    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Root to write (ROOT/mvpmsData/<obj>PNG).")
+    @_OBJECT
+    @click.option("--scene", default="glossy-blob", show_default=True, help="Built-in scene or scene JSON.")
+    @click.option("--size", type=(click.IntRange(min=8), click.IntRange(min=8)), default=(612, 512), show_default=True,
+                  metavar="W H", help="Photo size in pixels.")
+    @click.option("--views", type=click.IntRange(2, 99), default=20, show_default=True,
+                  help="Turntable views (the benchmark has 20; fewer for quick tests).")
+    @click.option("--no-noise", is_flag=True, help="Noise-free photos (only rounding to 16 bits).")
+    @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+    @click.option("--overwrite", is_flag=True, help="Replace an existing object folder.")
+    @click.option("--quiet", is_flag=True, help="No progress bar.")
+    def synth(out, obj_name, scene, size, views, no_noise, seed, overwrite, quiet):
+        """Photograph a built-in scene as a DiLiGenT-MV object (96 camera-fixed lights, turntable views)."""
+        from lumimvs.datasets.diligent_synth import SynthConfig, write_object
+
+        stats = {}
+        cfg = SynthConfig(scene=scene, width=size[0], height=size[1], views=views, noise=not no_noise, seed=seed)
+        path = write_object(out, obj_name, cfg, overwrite=overwrite, progress=not quiet, stats=stats)
+        click.echo(f"wrote {path}: {views} views x 96 photos, {size[0]} x {size[1]}, scene {stats['scene']} "
+                   f"({stats['seconds']:.1f} s)")
+
+    @diligent.command("show")
+    @_ROOT
+    @_OBJECT
+    @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+    def show(root, obj_name, as_json):
+        """Check every file of an object and summarise it (cameras, lights, turntable angles)."""
+        import numpy as np
+
+        from lumimvs.datasets.diligent_mv import open_object
+
+        obj = open_object(root, obj_name)
+        theta, axis = obj.view_angles()
+        mesh = obj.mesh()
+        inten = np.stack([v.light_intensities for v in obj.views])
+        dirs = obj.views[0].light_dirs
+        off_axis = np.degrees(np.arccos(np.clip(-dirs[:, 2], -1, 1)))
+        dist = float(np.mean([np.linalg.norm(v.center - mesh.bounds.mean(0)) for v in obj.views]))
+        summary = {
+            "folder": str(obj.directory), "views": obj.num_views, "width": obj.width, "height": obj.height,
+            "K": obj.K.tolist(), "distortion": obj.dist.tolist(), "lights": 96,
+            "light_off_axis_deg": [float(off_axis.min()), float(off_axis.max())],
+            "light_intensity_range": [float(inten.min()), float(inten.max())],
+            "turntable_axis": axis.tolist(), "turntable_deg": np.degrees(theta).tolist(),
+            "camera_distance_mm": dist, "mesh_vertices": int(len(mesh.vertices)), "mesh_faces": int(len(mesh.faces)),
+            "mesh_bounds_mm": mesh.bounds.tolist(),
+        }
+        if as_json:
+            click.echo(json.dumps(summary, indent=2))
+            return
+        steps = np.degrees(np.diff(theta))
+        rows = [
+            ("folder", summary["folder"]),
+            ("views", f"{obj.num_views} x 96 photos, {obj.width} x {obj.height}, 16-bit RGB"),
+            ("intrinsics", f"fx {obj.K[0, 0]:.1f}, fy {obj.K[1, 1]:.1f}, centre ({obj.K[0, 2]:.1f}, {obj.K[1, 2]:.1f})"
+                           + (", distortion " + np.array2string(obj.dist, precision=4) if np.any(obj.dist) else "")),
+            ("lights", f"96 per view, {off_axis.min():.1f}..{off_axis.max():.1f} deg off the viewing axis, "
+                       f"intensity {inten.min():.3g}..{inten.max():.3g}"),
+            ("turntable", f"axis {np.round(axis, 4).tolist()}, steps {steps.min():.2f}..{steps.max():.2f} deg"),
+            ("camera distance", f"{dist:.1f} mm from the mesh centre"),
+            ("mesh", f"{len(mesh.vertices)} vertices, {len(mesh.faces)} faces, extent "
+                     f"{np.round(mesh.bounds[1] - mesh.bounds[0], 1).tolist()} mm"),
+        ]
+        for k, v in rows:
+            click.echo(f"{k:>16}  {v}")
+
+    @diligent.command("train")
+    @_ROOT
+    @_OBJECT
+    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
+    @click.option("--steps", type=click.IntRange(min=1), default=None,
+                  help="Total steps, split 1:1:3 over the phases like the paper (default 100K).")
+    @click.option("--lights", type=click.IntRange(1, 96), default=96, show_default=True,
+                  help="Lights used (a fixed farthest-point subset; the paper's sweep: 96 48 24 12 8 4).")
+    @click.option("--k", type=click.IntRange(min=2), default=25, show_default=True, help="Point pairs per batch.")
+    @click.option("--noise", type=click.FloatRange(0, 1, max_open=True), default=0.05, show_default=True,
+                  help="Std of the multiplicative measurement noise.")
+    @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+    @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda[:N].")
+    @click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads (default: PyTorch's).")
+    @click.option("--checkpoint-every", type=click.IntRange(min=1), default=1000, show_default=True)
+    @click.option("--log-every", type=click.IntRange(min=1), default=100, show_default=True)
+    @click.option("--eval-batches", type=click.IntRange(min=2), default=50, show_default=True,
+                  help="Held-out batches for the model card's L_main.")
+    @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
+    @click.option("--overwrite", is_flag=True, help="Delete the run in --out and start over.")
+    @click.option("--quiet", is_flag=True, help="No progress bar.")
+    def train(root, obj_name, out, steps, lights, k, noise, seed, device, threads, checkpoint_every, log_every,
+              eval_batches, resume, overwrite, quiet):
+        """Train the raw-input network (all measurements into both branches, no pattern layer) on samples
+        lit by this object's own calibrated lights and seen from its own cameras."""
+        from lumimvs.train.diligent import DiligentTrainConfig, run
+        from lumimvs.train.trainer import split_steps
+
+        if resume and overwrite:
+            raise click.UsageError("give either --resume or --overwrite, not both")
+        cfg = DiligentTrainConfig(root=str(root), object=obj_name, lights=lights, k=k, noise_sigma=noise, seed=seed,
+                                  device=device, threads=threads, checkpoint_every=checkpoint_every,
+                                  log_every=log_every, eval_batches=eval_batches)
+        if steps is not None:
+            for key, val in split_steps(steps).items():
+                setattr(cfg, key, val)
+        try:
+            run_dir = run(cfg, out, resume=resume, overwrite=overwrite, progress=not quiet)
+        except KeyboardInterrupt:
+            click.echo(f"interrupted; checkpoint in {out / 'checkpoints' / 'last.pt'}; continue with --resume", err=True)
+            raise click.exceptions.Abort() from None
+        card = run_dir / "model" / "model.json"
+        if card.is_file():
+            h = json.loads(card.read_text()).get("heldout_loss", {})
+            click.echo(f"wrote {run_dir / 'model'}: held-out L_main {h.get('l_main', float('nan')):.2f} "
+                       f"+- {h.get('stderr', float('nan')):.2f} (k = {h.get('k')}, {h.get('batches')} batches)")
