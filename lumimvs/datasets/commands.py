@@ -132,3 +132,66 @@ def register(cli: click.Group) -> None:
             h = json.loads(card.read_text()).get("heldout_loss", {})
             click.echo(f"wrote {run_dir / 'model'}: held-out L_main {h.get('l_main', float('nan')):.2f} "
                        f"+- {h.get('stderr', float('nan')):.2f} (k = {h.get('k')}, {h.get('batches')} batches)")
+
+    @diligent.command("reconstruct")
+    @_ROOT
+    @_OBJECT
+    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Reconstruction folder.")
+    @click.option("--method", type=click.Choice(["features", "mean-photo"]), default="features", show_default=True,
+                  help="features: the learned transform (needs --model); mean-photo: the baseline image.")
+    @click.option("--model", default=None, help="Model or run folder of lumimvs diligent train.")
+    @click.option("--pca", "pca_components", type=click.IntRange(min=1), default=4, show_default=True,
+                  help="Feature channels kept by the PCA.")
+    @click.option("--no-brightness-match", is_flag=True,
+                  help="Feed the photos as read, without matching their median brightness to the training samples'.")
+    @click.option("--window-radius", type=click.IntRange(min=0), default=5, show_default=True)
+    @click.option("--iterations", type=click.IntRange(min=1), default=5, show_default=True)
+    @click.option("--source-views", type=click.IntRange(min=1), default=4, show_default=True)
+    @click.option("--min-pixels", type=click.IntRange(min=1), default=5, show_default=True,
+                  help="Fusion: pixels a point needs (COLMAP's min_num_pixels).")
+    @click.option("--device", default="auto", show_default=True)
+    @click.option("--overwrite", is_flag=True, help="Redo every stage.")
+    @click.option("--quiet", is_flag=True)
+    def reconstruct(root, obj_name, out, method, model, pca_components, no_brightness_match, window_radius, iterations,
+                    source_views, min_pixels, device, overwrite, quiet):
+        """Photos -> images (features + PCA, or the mean photo) -> PatchMatch -> fusion -> OUT/points.ply."""
+        from lumimvs.datasets.reconstruct import DiligentReconstructConfig, reconstruct as run_rec
+        from lumimvs.mvs.fusion import FusionConfig
+        from lumimvs.mvs.patchmatch import PatchMatchConfig
+
+        cfg = DiligentReconstructConfig(
+            method=method, model=model, pca_components=pca_components, device=device,
+            match_brightness=not no_brightness_match,
+            patchmatch=PatchMatchConfig(window_radius=window_radius, num_iterations=iterations,
+                                        num_source_views=source_views),
+            fusion=FusionConfig(min_num_pixels=min_pixels))
+        ply = run_rec(cfg, root, obj_name, out, overwrite=overwrite, progress=not quiet)
+        doc = json.loads((Path(out) / "reconstruct.json").read_text())
+        t = doc["timings"]
+        click.echo(f"wrote {ply}: {doc['points']} points (features {t['features_s']:.1f} s, "
+                   f"PatchMatch {t['patchmatch_s']:.1f} s, fusion {t['fusion_s']:.1f} s)")
+
+    @diligent.command("evaluate")
+    @_ROOT
+    @_OBJECT
+    @click.option("--points", type=click.Path(path_type=Path), required=True,
+                  help="points.ply, or a reconstruction folder holding it.")
+    @click.option("--tau", "taus", type=float, multiple=True, default=(1.0,), show_default=True,
+                  help="Distance threshold(s), mm; repeat for several.")
+    @click.option("--out", type=click.Path(path_type=Path), default=None,
+                  help="Folder for metrics.json and errors.ply (default: next to the points).")
+    @click.option("--overwrite", is_flag=True, help="Replace an existing metrics.json.")
+    def evaluate(root, obj_name, points, taus, out, overwrite):
+        """Accuracy / completeness / F-score (fractions) at tau mm against mesh_Gt.ply."""
+        from lumimvs.datasets.reconstruct import evaluate as run_eval
+        from lumimvs.io.files import check_writable
+
+        if points.is_dir():
+            points = points / "points.ply"
+        out = out or points.parent
+        check_writable(out / "metrics.json", overwrite)
+        m = run_eval(points, root, obj_name, taus, out_dir=out)
+        for i, tau in enumerate(m["tau"]):
+            click.echo(f"tau {tau:g} mm: accuracy {m['accuracy'][i]:.4f}, completeness {m['completeness'][i]:.4f}, "
+                       f"F {m['fscore'][i]:.4f}")
+        click.echo(f"{m['n_points']} points, chamfer {m['chamfer']:.3f} mm; wrote {out / 'metrics.json'}")

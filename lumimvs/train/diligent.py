@@ -243,6 +243,17 @@ def heldout_loss(net: FeatureNet, setup: DiligentSetup, n_batches: int, k: int, 
             "k": int(k), "batches": int(n_batches), "seed": EVAL_SEED}
 
 
+def input_median(setup: DiligentSetup, n: int = 4000) -> float:
+    """Median over training samples of the mean measurement over the lights.
+
+    Saved in the model card; ``lumimvs diligent reconstruct`` scales the photos so that their own
+    median (over the object's pixels and colour channels) matches it, since the intensity-sensitive
+    branch has only seen values of this range and photos carry an unknown exposure.
+    """
+    b = sample_diligent_batch(setup, n, np.random.default_rng([EVAL_SEED, _EVAL_STREAM, 1]))
+    return float(np.median(b.x.mean(axis=2)))
+
+
 def run(cfg: DiligentTrainConfig, out_dir: str | Path, resume: bool = False, overwrite: bool = False,
         progress: bool = True, stop_at: int | None = None) -> Path:
     """Train the raw-input model for one DiLiGenT-MV object into the run folder ``out_dir``.
@@ -407,7 +418,8 @@ def run(cfg: DiligentTrainConfig, out_dir: str | Path, resume: bool = False, ove
     ev = heldout_loss(net, setup, cfg.eval_batches, cfg.k, device)
     card = {"dataset": "DiLiGenT-MV", "diligent": {"object": cfg.object, "lights": setup.lights.tolist(),
                                                      "dataset_fingerprint": doc["dataset_fingerprint"],
-                                                     "view_angles": doc["view_angles"]},
+                                                     "view_angles": doc["view_angles"],
+                                                     "input_median": input_median(setup)},
             "train_config": doc["config"], "steps": {**phase_steps, "total": step},
             "heldout_loss": ev, "trained": datetime.date.today().isoformat()}
     net.to("cpu")

@@ -16,25 +16,22 @@ from lumimvs.train import diligent as dtrain
 SMALL_NET = {"sensitive_widths": [32, 32], "insensitive_pre_widths": [32, 8], "insensitive_post_widths": [32]}
 
 
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    r = tmp_path_factory.mktemp("dcli")
-    assert main(["diligent", "synth", "--out", str(r), "--object", "egg", "--scene", "painted-egg",
-                 "--size", "48", "40", "--views", "4", "--no-noise", "--quiet"]) == 0
-    return r
+@pytest.fixture
+def root(egg_root):
+    return egg_root
 
 
 def test_synth_and_show(root, capsys):
     assert main(["diligent", "show", "--root", str(root), "--object", "egg", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert (s["views"], s["width"], s["height"]) == (4, 48, 40)
-    np.testing.assert_allclose(s["turntable_deg"], [0, 90, 180, 270], atol=1e-7)
+    assert (s["views"], s["width"], s["height"]) == (12, 64, 54)
+    np.testing.assert_allclose(s["turntable_deg"], np.arange(0, 360, 30), atol=1e-7)
     np.testing.assert_allclose(s["turntable_axis"], [0, 0, 1], atol=1e-9)
     assert s["light_off_axis_deg"][1] < 45 and s["camera_distance_mm"] == pytest.approx(1500, abs=1)
     assert main(["diligent", "show", "--root", str(root), "--object", "egg"]) == 0
-    assert "4 x 96 photos, 48 x 40" in capsys.readouterr().out
+    assert "12 x 96 photos, 64 x 54" in capsys.readouterr().out
     # refuses to overwrite; names the folder
-    assert main(["diligent", "synth", "--out", str(root), "--object", "egg", "--size", "48", "40", "--views", "4",
+    assert main(["diligent", "synth", "--out", str(root), "--object", "egg", "--size", "64", "54", "--views", "12",
                  "--quiet"]) == 2
     assert "eggPNG: exists; pass --overwrite" in capsys.readouterr().err
     assert main(["diligent", "show", "--root", str(root), "--object", "bear"]) == 2
@@ -47,7 +44,7 @@ def test_sampler_matches_a_direct_rendering(root):
 
     obj = open_object(root, "egg")
     setup = dtrain.DiligentSetup.from_object(obj, 12)
-    assert len(setup.lights) == 12 and setup.light_dirs.shape == (4, 12, 3)
+    assert len(setup.lights) == 12 and setup.light_dirs.shape == (12, 12, 3)
     b = dtrain.sample_diligent_batch(setup, 6, np.random.default_rng(5))
     assert b.x.shape == (6, 2, 12) and np.all(b.views[:, 0] != b.views[:, 1])
     np.testing.assert_allclose(b.view_spec, setup.view_spec[b.views], atol=1e-7)
