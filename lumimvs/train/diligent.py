@@ -5,8 +5,8 @@ directional lights fixed to the camera. The network therefore takes the raw meas
 (all of the object's lights, or a fixed subset, see ``light_subset``) in both branches, without
 pattern layers (``NetworkConfig.raw_inputs``).
 
-Training samples are rendered for *this* dataset: a random surface point (position in the
-ground-truth mesh's bounding box, normal on the sphere, GGX material drawn like the lightstage
+Training samples are rendered for *this* dataset: a random surface point (position in the box
+around the object's bounding sphere estimated from the masks, normal on the sphere, GGX material drawn like the lightstage
 trainer's, ``lumimvs.render.sampling.sample_points``) is seen from two of the dataset's views where
 it faces the camera. Per view it is turned into that view's camera frame with the calibrated
 ``Rc_i, Tc_i`` and lit by that view's light directions and intensities: the raw photo value of
@@ -94,16 +94,21 @@ class DiligentSetup:
     light_dirs: np.ndarray   # (V, n, 3) OpenCV camera frame, the chosen lights
     intensities: np.ndarray  # (V, n, 3)
     view_spec: np.ndarray    # (V, 2)
-    bounds: np.ndarray       # (2, 3) mm, object frame: the ground-truth mesh's bounding box
+    bounds: np.ndarray       # (2, 3) mm, object frame: the box around the object's sphere from the masks
     lights: np.ndarray       # (n,) 0-based indices into the dataset's 96 lights
 
     @classmethod
     def from_object(cls, obj: DiligentObject, n_lights: int = 96) -> "DiligentSetup":
+        from lumimvs.datasets.reconstruct import object_sphere
+
         idx = light_subset(obj.views[0].light_dirs, n_lights)
+        # the positions' extent comes from the masks, not from the ground-truth mesh, so that
+        # nothing of the evaluation's reference enters training
+        c, r = object_sphere(obj, [obj.mask(v) for v in range(obj.num_views)])
         return cls(np.stack([v.R for v in obj.views]), np.stack([v.t for v in obj.views]),
                    np.stack([v.light_dirs[idx] for v in obj.views]),
                    np.stack([v.light_intensities[idx] for v in obj.views]),
-                   obj.view_specs(), np.asarray(obj.mesh().bounds, dtype=np.float64), idx)
+                   obj.view_specs(), np.stack([c - r, c + r]), idx)
 
     @property
     def centers(self) -> np.ndarray:
