@@ -129,6 +129,8 @@ def test_lambertian_sphere_photometric_stereo_normals(tmp_path):
     n_true = ((o + s[:, None] * d[keep]) - c) / r @ view.R.T
     ys, xs = ys[keep], xs[keep]
     L = view.light_dirs
+    # the file's numbers, converted by hand: (x right, y up, z towards the camera) -> OpenCV
+    np.testing.assert_allclose(L, np.loadtxt(view.directory / "light_directions.txt") * [1, -1, -1], atol=1e-12)
     errs, albedo = [], []
     for y, x, nt in zip(ys, xs, n_true):
         lit = L @ nt > 0.05                               # attached shadows give 0: leave those lights out
