@@ -20,10 +20,11 @@ def register(cli: click.Group) -> None:
 @click.option("--model", default=None, help="Model folder (features method).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--window-radius", type=int, default=None, help="PatchMatch window radius (COLMAP default 5).")
+@click.option("--window-step", type=int, default=None, help="PatchMatch window step (lumimvs default 2, COLMAP 1).")
 @click.option("--iterations", type=int, default=None, help="PatchMatch iterations (COLMAP default 5).")
 @click.option("--no-geom", is_flag=True, help="Skip the geometric-consistency pass.")
 @click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
-def reconstruct(capture, out, method, model, device, window_radius, iterations, no_geom, overwrite):
+def reconstruct(capture, out, method, model, device, window_radius, window_step, iterations, no_geom, overwrite):
     """Capture -> features -> PatchMatch -> fusion: writes OUT/points.ply (object frame, mm)."""
     from lumimvs.features.transform import FeatureConfig
     from lumimvs.mvs.patchmatch import PatchMatchConfig
@@ -32,6 +33,8 @@ def reconstruct(capture, out, method, model, device, window_radius, iterations, 
     pm = {}
     if window_radius is not None:
         pm["window_radius"] = window_radius
+    if window_step is not None:
+        pm["window_step"] = window_step
     if iterations is not None:
         pm["num_iterations"] = iterations
     if no_geom:

@@ -86,7 +86,7 @@ def read_normal_map(path) -> np.ndarray:
 
 
 def write_dense_workspace(path: str | Path, K, cams_from_object, depths, normals, images=None, sparse_points=None,
-                          suffix: str = "geometric", names=None) -> Path:
+                          suffix: str = "geometric", names=None, sparse_visibility=None) -> Path:
     """A COLMAP dense workspace (``images/``, ``sparse/``, ``stereo/``) that ``colmap stereo_fusion``
     (or ``pycolmap.stereo_fusion``) reads. Needs pycolmap (a dev dependency).
 
@@ -98,7 +98,9 @@ def write_dense_workspace(path: str | Path, K, cams_from_object, depths, normals
     convention.) ``images``:
     per view ``(H, W, 3)`` uint8 (grey if None). ``sparse_points``: ``(P, 3)`` object-frame points
     written with tracks in every view that sees them in front of the camera and inside the image;
-    COLMAP derives the overlapping views of fusion from these shared points.
+    COLMAP derives the overlapping views of fusion from these shared points (ranked by their
+    number). ``sparse_visibility``: optional ``(P, n)`` bool, which views see which point (e.g.
+    front-facing only); without it every view that has a point in its image sees it.
     """
     import pycolmap
     from PIL import Image
@@ -122,6 +124,8 @@ def write_dense_workspace(path: str | Path, K, cams_from_object, depths, normals
         z = Y[:, 2]
         uv = np.stack([K[0, 0] * Y[:, 0] / z + K[0, 2], K[1, 1] * Y[:, 1] / z + K[1, 2]], -1)
         ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+        if sparse_visibility is not None:
+            ok &= np.asarray(sparse_visibility, bool)[:, i]
         idx = np.nonzero(ok)[0]
         img = pycolmap.Image(name=names[i], keypoints=uv[idx] + 0.5, camera_id=1, image_id=i + 1)
         rec.add_image_with_trivial_frame(img, pycolmap.Rigid3d(pycolmap.Rotation3d(T[:3, :3]), T[:3, 3]))
