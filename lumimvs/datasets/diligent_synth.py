@@ -13,8 +13,9 @@ Rendering: the scene's mesh, shading normals and GGX material field
 behind the surface give 0. **Cast shadows and interreflections are ignored** (the real data has
 them; the built-in scenes are mostly convex). One ray per pixel through its centre (no edge
 anti-aliasing). Photo value = radiance times one exposure for the whole object (set so that the
-brightest pixel of two probe views is just below full scale), optional shot + read noise, rounded
-to 16 bits.
+brightest pixel of two coarse probe views, every second pixel of views 1 and V/2 + 1, lands at
+``1 / headroom`` of full scale; a few brighter highlights elsewhere clip, as in real photos),
+optional shot + read noise, rounded to 16 bits.
 """
 
 from __future__ import annotations
