@@ -92,13 +92,21 @@ def rig_plot(spec, out, overwrite):
 
 # --------------------------------------------------------------------- demo
 @cli.command()
-@click.option("--out", type=click.Path(path_type=Path), default=Path("out/demo"), show_default=True)
-@click.option("--rig", "rig_spec", default="lightstage-paper", show_default=True, help="Preset or rig.json.")
-def demo(out, rig_spec):
-    """Show what lumimvs does on the built-in rig (grows into the full reconstruction demo)."""
-    from lumimvs.demo import run_demo
+@click.option("--out", type=click.Path(path_type=Path), default=Path("out/demo"), show_default=True,
+              help="Folder for the capture, the reconstructions and report.md (reruns resume).")
+@click.option("--scene", default="glossy-blob", show_default=True, help="Built-in scene (lumimvs simulate --list-scenes).")
+@click.option("--scale", type=float, default=0.125, show_default=True, help="Camera scale (0.125: 512 x 375).")
+@click.option("--views", type=click.IntRange(min=2), default=24, show_default=True, help="Turntable views.")
+@click.option("--method", "methods", multiple=True, type=click.Choice(["features", "fullon", "albedo-normal"]),
+              help="Methods to run (repeatable; default all three).")
+@click.option("--model", default="default", show_default=True, help="Model folder (default: the shipped model).")
+@click.option("--overwrite", is_flag=True, help="Recompute everything (default: resume finished work).")
+def demo(out, scene, scale, views, methods, model, overwrite):
+    """Simulate a scene, reconstruct it with features / fullon / albedo-normal, evaluate, write OUT/report.md."""
+    from lumimvs.demo import METHODS, DemoConfig, run_demo
 
-    run_demo(out, rig_spec)
+    run_demo(out, DemoConfig(scene=scene, scale=scale, views=views, methods=tuple(methods) or METHODS, model=model),
+             overwrite=overwrite)
 
 
 # ------------------------------------------------------- stage commands

@@ -1,57 +1,350 @@
-"""``lumimvs demo``: what exists so far, on the built-in rig.
+"""``lumimvs demo``: simulate a built-in scene, reconstruct it with the learned features and the two
+baselines, evaluate all three against the ground truth, and write a report with pictures.
 
-Today: the rig (rig.json and a picture), lumitexels of a few characteristic surface points as LED
-cross pictures, and the renderer's speed. It grows into the full simulate -> features -> MVS ->
-evaluate demo of the shipped model.
+Everything lands in one folder, and every stage resumes (the capture is cached, reconstructions
+skip finished views), so a rerun only redraws the report::
+
+    DIR/capture/                    the simulated capture (lumimvs.capture.simulate)
+    DIR/<method>/points.ply         each method's reconstruction (lumimvs.pipeline), with metrics.json
+    DIR/inputs.png, depth.png, clouds.png, errors.png
+    DIR/report.md                   table and pictures; its last line is the JSON of benchmarks/quality.py
+    DIR/demo.json                   the resolved configuration and the results
+
+``run_scene`` is the reusable part (``benchmarks/quality.py`` calls it for every scene).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from lumimvs.render import SurfacePoints, render_lumitexels
-from lumimvs.render.sampling import sample_training_batch
-from lumimvs.rig import load_rig
-from lumimvs.rig.plot import plot_led_vectors, plot_rig
+from lumimvs.errors import LumimvsError
+from lumimvs.io.files import write_json_atomic, write_text_atomic
+
+METHODS = ("features", "fullon", "albedo-normal")
 
 
-def characteristic_points() -> tuple[SurfacePoints, list[str]]:
-    """Four points at the turntable centre facing the camera side: matte, glossy, brushed, mirror-like."""
-    n = np.array([-0.6, 0.0, 0.8])
-    t = np.array([0.8, 0.0, 0.6])
-    names = ["matte (rho_s 0)", "glossy (alpha 0.1)", "brushed (0.02 x 0.3)", "mirror-like (alpha 0.008)"]
-    k = len(names)
-    return SurfacePoints(
-        position=np.tile([0.0, 0.0, 45.0], (k, 1)), normal=np.tile(n, (k, 1)), tangent=np.tile(t, (k, 1)),
-        rho_d=np.array([0.8, 0.3, 0.1, 0.05]), rho_s=np.array([0.0, 2.0, 5.0, 8.0]),
-        alpha_x=np.array([0.2, 0.1, 0.02, 0.008]), alpha_y=np.array([0.2, 0.1, 0.3, 0.008]),
-    ), names
+@dataclass
+class DemoConfig:
+    """What the demo simulates and how it reconstructs."""
+
+    scene: str = "glossy-blob"
+    """Built-in scene (``lumimvs simulate --list-scenes``); glossy-blob is textureless and shiny."""
+    scale: float = 0.125
+    """Camera scale of the paper rig (0.125: 512 x 375 pixels, ~0.6 mm per pixel at the object)."""
+    views: int = 24
+    """Turntable views."""
+    methods: tuple[str, ...] = METHODS
+    """Reconstruction methods: the learned ``features`` and the ``fullon`` / ``albedo-normal`` baselines."""
+    model: str = "default"
+    """Model whose patterns are photographed and whose features are matched."""
+    taus: tuple[float, ...] = (0.5, 1.0, 2.0)
+    """Evaluation thresholds, mm (the report's headline is 1 mm)."""
+    window_radius: int | None = None
+    """PatchMatch window radius (None: the PatchMatch default)."""
+    num_iterations: int | None = None
+    """PatchMatch iterations (None: the PatchMatch default)."""
+    measurement_noise: float = 0.0
+    """Multiplicative N(1, sigma) noise on the rebuilt measurements (features method; the paper's robustness study)."""
+    simulate: dict = field(default_factory=dict)
+    """Extra ``SimulateConfig`` fields (e.g. ``{"shadows": False}`` for quick runs)."""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
 
 
-def run_demo(out: str | Path, rig_spec: str = "lightstage-paper") -> Path:
+def _reconstruct_config(cfg: DemoConfig, method: str):
+    from lumimvs.features.transform import FeatureConfig
+    from lumimvs.mvs.patchmatch import PatchMatchConfig
+    from lumimvs.pipeline import ReconstructConfig
+
+    pm = {}
+    if cfg.window_radius is not None:
+        pm["window_radius"] = cfg.window_radius
+    if cfg.num_iterations is not None:
+        pm["num_iterations"] = cfg.num_iterations
+    noise = cfg.measurement_noise if method == "features" else 0.0
+    return ReconstructConfig(features=FeatureConfig(method=method, model=cfg.model if method == "features" else None,
+                                                    measurement_noise=noise),
+                             patchmatch=PatchMatchConfig(**pm))
+
+
+def simulate_capture(cfg: DemoConfig, capture_dir: Path, progress: bool = True, overwrite: bool = False) -> Path:
+    """The capture of ``cfg`` in ``capture_dir``: views already there are kept; a capture with other
+    settings is an error unless ``overwrite``."""
+    from lumimvs.capture.simulate import SimulateConfig
+    from lumimvs.capture.simulate import run as simulate
+
+    sim = SimulateConfig(scene=cfg.scene, scale=cfg.scale, views=cfg.views, model=cfg.model, **cfg.simulate)
+    return simulate(sim, capture_dir, overwrite=overwrite, progress=progress)
+
+
+def run_scene(cfg: DemoConfig, capture_dir: Path, rec_root: Path, progress: bool = True,
+              suffix: str = "", overwrite: bool = False) -> dict:
+    """Reconstruct and evaluate every method of ``cfg`` on a capture.
+
+    Returns ``{method: {"accuracy": [...], "completeness": [...], "fscore": [...], "taus": [...],
+    "n_points": n, "points": path, "seconds": s}}`` (fractions per tau of ``cfg.taus``).
+    """
+    from lumimvs.evaluate.against_gt import evaluate_reconstruction
+    from lumimvs.pipeline import run as reconstruct
+
+    out = {}
+    for method in cfg.methods:
+        if method not in METHODS:
+            raise LumimvsError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
+        rec = rec_root / (method + suffix)
+        t0 = time.perf_counter()
+        ply = reconstruct(_reconstruct_config(cfg, method), capture_dir, rec, overwrite=overwrite, progress=progress)
+        seconds = time.perf_counter() - t0
+        m = evaluate_reconstruction(ply, capture_dir, list(cfg.taus), out_dir=rec)
+        out[method] = {"accuracy": m["accuracy"], "completeness": m["completeness"], "fscore": m["fscore"],
+                       "taus": list(cfg.taus), "n_points": m["n_points"], "points": str(ply), "seconds": seconds}
+    return out
+
+
+def headline(results: dict, tau: float = 1.0) -> dict:
+    """``{method: {"accuracy", "completeness", "fscore"}}`` at ``tau`` (one of the evaluated taus)."""
+    out = {}
+    for method, r in results.items():
+        i = [float(t) for t in r["taus"]].index(float(tau))
+        out[method] = {k: float(r[k][i]) for k in ("accuracy", "completeness", "fscore")}
+    return out
+
+
+def results_table(results: dict) -> str:
+    """Markdown: one row per method, accuracy / completeness / F-score in % at every tau."""
+    taus = next(iter(results.values()))["taus"]
+    head = "| method | points | " + " | ".join(f"acc / comp / F @ {t:g} mm" for t in taus) + " |"
+    rows = [head, "|---|---|" + "---|" * len(taus)]
+    for method, r in results.items():
+        cells = [f"{100 * a:.1f} / {100 * c:.1f} / {100 * f:.1f}" for a, c, f in zip(r["accuracy"], r["completeness"], r["fscore"])]
+        rows.append(f"| {method} | {r['n_points']} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+# ------------------------------------------------------------------------------------ pictures
+def _display(img: np.ndarray) -> np.ndarray:
+    """Linear photo -> displayable sRGB-ish [0, 1]."""
+    hi = float(np.percentile(img, 99.5)) or 1.0
+    return np.clip(img / hi, 0, 1) ** (1 / 2.2)
+
+
+def _figure_row(path: Path, images: list[np.ndarray], titles: list[str], suptitle: str, cmap=None) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(images), figsize=(4.2 * len(images), 3.6), squeeze=False)
+    for ax, img, title in zip(axes[0], images, titles):
+        ax.imshow(img, cmap=cmap, interpolation="nearest")
+        ax.set_title(title, fontsize=10)
+        ax.axis("off")
+    fig.suptitle(suptitle)
+    fig.tight_layout()
+    from lumimvs.io.files import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return path
+
+
+def draw_inputs(capture_dir: Path, rec_root: Path, methods, out: Path, view: int = 0) -> Path:
+    """What each method matches: the full-on photo, the feature map (first 3 PCA channels), albedo."""
+    from lumimvs.capture.format import load_capture
+    from lumimvs.io.images import read_image
+
+    cap = load_capture(capture_dir)
+    images, titles = [], []
+    if cap.has_set("fullon"):
+        images.append(_display(cap.photos(view, "fullon")[0]))
+        titles.append(f"full-on photo (view {view})")
+    for m in methods:
+        if m == "fullon":
+            continue
+        p = rec_root / m / "features" / f"{view:02d}.png"
+        if p.exists():
+            images.append(read_image(p))
+            titles.append(f"{m}: matched image (3 channels)")
+    return _figure_row(out, images, titles, "inputs of the stereo matching")
+
+
+def draw_depths(rec_root: Path, methods, out: Path, view: int = 0) -> Path:
+    from lumimvs.mvs.maps import read_maps
+
+    images, titles = [], []
+    lo = hi = None
+    maps = {}
+    for m in methods:
+        d, _ = read_maps(rec_root / m / "mvs", f"{view:02d}")
+        maps[m] = d
+        v = d[d > 0]
+        if v.size:
+            lo = v.min() if lo is None else min(lo, v.min())
+            hi = v.max() if hi is None else max(hi, v.max())
+    for m, d in maps.items():
+        img = np.where(d > 0, d, np.nan)
+        images.append(img)
+        titles.append(f"{m}: {100 * np.mean(d > 0):.0f} % of pixels")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(images), figsize=(4.2 * len(images), 3.6), squeeze=False)
+    for ax, img, title in zip(axes[0], images, titles):
+        im = ax.imshow(img, cmap="turbo", vmin=lo, vmax=hi, interpolation="nearest")
+        ax.set_title(title, fontsize=10)
+        ax.axis("off")
+    fig.colorbar(im, ax=axes[0].tolist(), shrink=0.8, label="depth, mm")
+    fig.suptitle(f"filtered depth maps of view {view} (photometric + geometric PatchMatch)")
+    from lumimvs.io.files import atomic_path
+
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return out
+
+
+def draw_clouds(capture_dir: Path, results: dict, out: Path, tau: float = 1.0, view: int = 0) -> Path:
+    """Each point cloud seen from the camera of ``view``, coloured by its distance to the true surface."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy.spatial import cKDTree
+
+    from lumimvs.capture.format import load_capture
+    from lumimvs.evaluate.against_gt import load_ground_truth
+    from lumimvs.io.files import atomic_path
+    from lumimvs.io.ply import read_points_ply
+    from lumimvs.pipeline import cams_from_object
+
+    cap = load_capture(capture_dir)
+    T = cams_from_object(cap)[view]
+    K = cap.rig.camera.K
+    surface, _ = load_ground_truth(capture_dir)
+    tree = cKDTree(surface)
+    fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 3.9), squeeze=False)
+    sc = None
+    for ax, (method, r) in zip(axes[0], results.items()):
+        xyz, _ = read_points_ply(r["points"])
+        err, _ = tree.query(xyz)
+        Y = xyz @ T[:3, :3].T + T[:3, 3]
+        order = np.argsort(-Y[:, 2])  # far first, so that near points are drawn on top
+        u = K[0, 0] * Y[order, 0] / Y[order, 2] + K[0, 2]
+        v = K[1, 1] * Y[order, 1] / Y[order, 2] + K[1, 2]
+        sc = ax.scatter(u, v, c=err[order], s=0.4, cmap="viridis", vmin=0, vmax=2 * tau, linewidths=0)
+        ax.set_xlim(0, cap.image.width)
+        ax.set_ylim(cap.image.height, 0)
+        ax.set_aspect("equal")
+        ax.set_facecolor("black")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        i = r["taus"].index(tau)
+        ax.set_title(f"{method}: {len(xyz)} points\nacc {100 * r['accuracy'][i]:.0f} %, comp {100 * r['completeness'][i]:.0f} % "
+                     f"@ {tau:g} mm", fontsize=10)
+    fig.colorbar(sc, ax=axes[0].tolist(), shrink=0.8, label="distance to the true surface, mm")
+    fig.suptitle(f"fused point clouds from the camera of view {view}")
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return out
+
+
+def draw_error_bars(results: dict, out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lumimvs.io.files import atomic_path
+
+    methods = list(results)
+    taus = results[methods[0]]["taus"]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for ax, key in zip(axes, ("accuracy", "completeness")):
+        w = 0.8 / len(methods)
+        for k, m in enumerate(methods):
+            ax.bar(np.arange(len(taus)) + k * w, [100 * a for a in results[m][key]], w, label=m)
+        ax.set_xticks(np.arange(len(taus)) + 0.4 - w / 2, [f"{t:g} mm" for t in taus])
+        ax.set_ylim(0, 100)
+        ax.set_ylabel(f"{key}, %")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return out
+
+
+# ----------------------------------------------------------------------------------- the demo
+def quality_json(scene: str, results: dict, tau: float = 1.0) -> dict:
+    """The JSON line of ``benchmarks/quality.py`` for one scene."""
+    return {"tau": tau, "results": {scene: headline(results, tau)}}
+
+
+def run_demo(out: str | Path, cfg: DemoConfig | None = None, progress: bool = True, overwrite: bool = False) -> Path:
+    """The whole demo into ``out``; returns the path of ``report.md``. Reruns resume finished work;
+    ``overwrite`` recomputes everything."""
+    cfg = cfg or DemoConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rig = load_rig(rig_spec, scale=0.125 if rig_spec == "lightstage-paper" else None)
-    rig.save(out / "rig.json")
-    plot_rig(rig, out / "rig.png")
-    pts, names = characteristic_points()
-    lum = render_lumitexels(pts, rig, 0.0)
-    if rig.leds.layout is not None:
-        plot_led_vectors(rig.leds.layout, lum, names, out / "lumitexels.png")
-    rng = np.random.default_rng(0)
-    sample_training_batch(rig, 25, rng)  # compile the kernel before timing
     t0 = time.perf_counter()
-    n = 20
-    for _ in range(n):
-        sample_training_batch(rig, 25, rng)
-    dt = (time.perf_counter() - t0) / n
-    print(f"rig {rig.name}: {rig.n_leds} LEDs, camera {rig.camera.width}x{rig.camera.height}, "
-          f"{rig.turntable.num_views} views (fingerprint {rig.fingerprint()})")
-    for name, v in zip(names, lum):
-        print(f"  {name:<28} full-on measurement {v.sum():7.3f}, brightest LED {v.max():.3e}")
-    print(f"training batch (25 point pairs, {2 * 25 * rig.n_leds / 1e6:.1f} M light evaluations): {dt * 1e3:.1f} ms")
-    print(f"wrote {out / 'rig.json'}, {out / 'rig.png'}, {out / 'lumitexels.png'}")
-    return out
+    capture_dir = simulate_capture(cfg, out / "capture", progress, overwrite)
+    t_sim = time.perf_counter() - t0
+    results = run_scene(cfg, capture_dir, out, progress, overwrite=overwrite)
+    tau = 1.0 if 1.0 in cfg.taus else cfg.taus[0]
+    pics = {
+        "inputs": draw_inputs(capture_dir, out, cfg.methods, out / "inputs.png"),
+        "depth": draw_depths(out, cfg.methods, out / "depth.png"),
+        "clouds": draw_clouds(capture_dir, results, out / "clouds.png", tau),
+        "errors": draw_error_bars(results, out / "errors.png"),
+    }
+    total = time.perf_counter() - t0
+    line = json.dumps(quality_json(cfg.scene, results, tau))
+    from lumimvs.capture.format import load_capture
+
+    cap = load_capture(capture_dir)
+    lines = [
+        f"# lumimvs demo: {cfg.scene}",
+        "",
+        f"A virtual lightstage capture of the built-in scene `{cfg.scene}` ({cap.num_views} turntable views, "
+        f"{cap.image.width} x {cap.image.height} pixels, ~{_footprint(cap):.2f} mm per pixel at the object), "
+        f"reconstructed three ways through the same PatchMatch stereo and fusion, and compared with the "
+        f"ground-truth surface. Accuracy: share of reconstructed points within tau of the true surface; "
+        f"completeness: share of the visible true surface within tau of a reconstructed point.",
+        "",
+        results_table(results),
+        "",
+        f"Times: capture {t_sim:.0f} s (0 when cached), " + ", ".join(f"{m} {r['seconds']:.0f} s" for m, r in results.items())
+        + f"; total {total:.0f} s.",
+        "",
+        "## What each method matches", "", f"![inputs]({pics['inputs'].name})", "",
+        "## Depth maps", "", f"![depth]({pics['depth'].name})", "",
+        f"## Point clouds, coloured by error (0 .. {2 * tau:g} mm)", "", f"![clouds]({pics['clouds'].name})", "",
+        "## Accuracy and completeness", "", f"![errors]({pics['errors'].name})", "",
+        "Point clouds (PLY, object frame, mm): " + ", ".join(f"`{Path(r['points']).relative_to(out)}`" for r in results.values()),
+        "",
+        line,
+    ]
+    report = write_text_atomic(out / "report.md", "\n".join(lines) + "\n")
+    write_json_atomic(out / "demo.json", {"config": cfg.to_dict(), "results": results, "seconds": total,
+                                          "capture_seconds": t_sim})
+    print(results_table(results))
+    print(f"wrote {report} ({total:.0f} s)")
+    print(line)
+    return report
+
+
+def _footprint(cap) -> float:
+    cam = cap.rig.camera
+    return float(np.linalg.norm(cam.center)) / float(cam.K[0, 0])

@@ -50,10 +50,3 @@ def test_console_script_exit_code(tmp_path):
     r = subprocess.run([sys.executable, "-m", "lumimvs.cli", "rig", "show", str(tmp_path / "nope.json")],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "nope.json" in r.stderr
-
-
-def test_demo_runs(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path / "demo"), "--rig", "lightstage-lite"]) == 0
-    for name in ("rig.json", "rig.png", "lumitexels.png"):
-        assert (tmp_path / "demo" / name).stat().st_size > 0
-    assert "training batch" in capsys.readouterr().out

@@ -1,0 +1,99 @@
+"""The paper's ``table:error`` on our scenes: every built-in scene x the three methods (learned
+``features``, ``fullon`` photos, ``albedo-normal``), accuracy / completeness / F-score at tau = 0.5,
+1 and 2 mm, through the same PatchMatch and fusion. With ``--noise``, also the paper's
+``fig:robustness``: the features method with measurements multiplied by N(1, sigma).
+
+    python benchmarks/quality.py [--quick] [--scenes a,b] [--noise 0,0.01,0.05] [--out runs/quality]
+
+Captures and reconstructions are cached under ``--out`` (reruns resume). Prints a markdown table
+(paste it into docs/results.md), writes ``benchmarks/results/quality.json``, and ends with the line
+``{"tau": 1.0, "results": {SCENE: {METHOD: {"accuracy": a, "completeness": c, "fscore": f}}}}``.
+``--quick``: 1/32 scale (128 x 94), 12 views, no shadows, window radius 3, 3 iterations, taus
+2.5 / 5 mm (a pixel is ~2.4 mm there).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import RESULTS, machine  # noqa: E402
+
+from lumimvs.capture.scenes import scene_names  # noqa: E402
+from lumimvs.demo import DemoConfig, headline, run_scene, simulate_capture  # noqa: E402
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="small scale and few views (minutes)")
+    ap.add_argument("--scenes", default=None, help="comma-separated subset of the built-in scenes")
+    ap.add_argument("--methods", default="features,fullon,albedo-normal")
+    ap.add_argument("--scale", type=float, default=0.125)
+    ap.add_argument("--views", type=int, default=24)
+    ap.add_argument("--noise", default=None, help="comma-separated sigmas of the robustness study (features only)")
+    ap.add_argument("--threads", type=int, default=None, help="torch / numba threads")
+    ap.add_argument("--out", type=Path, default=Path("runs/quality"))
+    args = ap.parse_args(argv)
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    scenes = args.scenes.split(",") if args.scenes else scene_names()
+    base = dict(scale=args.scale, views=args.views, methods=tuple(args.methods.split(",")))
+    if args.quick:
+        base.update(scale=1 / 32, views=12, taus=(2.5, 5.0), window_radius=3, num_iterations=3,
+                    simulate={"shadows": False, "supersample": 1})
+    tag = "quick" if args.quick else f"{base['scale']:g}-{base['views']}v"
+    results, rows, t0 = {}, [], time.perf_counter()
+    for scene in scenes:
+        cfg = DemoConfig(scene=scene, **base)
+        root = args.out / tag / scene
+        cap = simulate_capture(cfg, root / "capture")
+        results[scene] = run_scene(cfg, cap, root)
+        for method, r in results[scene].items():
+            rows.append((scene, method, r))
+        print(_table(rows), flush=True)
+    robustness = {}
+    if args.noise:
+        scene = scenes[0]
+        for sigma in (float(s) for s in args.noise.split(",")):
+            cfg = DemoConfig(scene=scene, **{**base, "methods": ("features",)}, measurement_noise=sigma)
+            root = args.out / tag / scene
+            robustness[sigma] = run_scene(cfg, root / "capture", root, suffix=f"-noise{sigma:g}")["features"]
+        print(_noise_table(scene, robustness))
+    taus = DemoConfig(**base).taus
+    tau = 1.0 if 1.0 in taus else taus[0]
+    line = {"tau": tau, "results": {s: headline(r, tau) for s, r in results.items()}}
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "quality.json").write_text(json.dumps({
+        **line, "full": results, "robustness": {str(k): v for k, v in robustness.items()}, "config": base,
+        "quick": args.quick, "seconds": time.perf_counter() - t0, "machine": machine(), "date": time.strftime("%Y-%m-%d"),
+    }, indent=2) + "\n")
+    print(json.dumps(line))
+
+
+def _table(rows) -> str:
+    taus = rows[0][2]["taus"]
+    out = ["| scene | method | points | " + " | ".join(f"acc / comp / F @ {t:g} mm (%)" for t in taus) + " |",
+           "|---|---|---|" + "---|" * len(taus)]
+    for scene, method, r in rows:
+        cells = [f"{100 * a:.1f} / {100 * c:.1f} / {100 * f:.1f}" for a, c, f in zip(r["accuracy"], r["completeness"], r["fscore"])]
+        out.append(f"| {scene} | {method} | {r['n_points']} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def _noise_table(scene, robustness) -> str:
+    taus = next(iter(robustness.values()))["taus"]
+    i = taus.index(1.0) if 1.0 in taus else 0
+    out = [f"| noise sigma | accuracy @ {taus[i]:g} mm | completeness @ {taus[i]:g} mm |", "|---|---|---|"]
+    for sigma, r in robustness.items():
+        out.append(f"| {100 * sigma:g} % | {100 * r['accuracy'][i]:.1f} % | {100 * r['completeness'][i]:.1f} % |")
+    return f"robustness ({scene}, features method)\n" + "\n".join(out)
+
+
+if __name__ == "__main__":
+    main()

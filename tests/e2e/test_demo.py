@@ -1,0 +1,37 @@
+"""The demo pipeline end to end on a tiny configuration: the learned features beat full-on photos
+in completeness on the textureless glossy scene."""
+
+import json
+
+from lumimvs.cli import main
+from lumimvs.demo import DemoConfig, run_demo
+
+
+def test_tiny_demo(tmp_path, capsys):
+    cfg = DemoConfig(scene="glossy-blob", scale=1 / 32, views=12, taus=(2.5, 5.0), window_radius=3, num_iterations=3,
+                     simulate={"shadows": False, "supersample": 1})
+    report = run_demo(tmp_path / "demo", cfg, progress=False)
+    last = json.loads(report.read_text().strip().splitlines()[-1])
+    assert last["tau"] == 2.5 and set(last["results"]) == {"glossy-blob"}
+    r = last["results"]["glossy-blob"]
+    assert set(r) == {"features", "fullon", "albedo-normal"}
+    for m in r.values():
+        assert set(m) == {"accuracy", "completeness", "fscore"} and all(0 <= v <= 1 for v in m.values())
+    # a pixel is ~2.4 mm here; full-on photos of a textureless object give stereo little to match
+    assert r["features"]["completeness"] > r["fullon"]["completeness"], r
+    assert r["features"]["completeness"] > 0.25 and r["features"]["accuracy"] > 0.8, r
+    for name in ("inputs.png", "depth.png", "clouds.png", "errors.png", "demo.json", "features/points.ply"):
+        assert (tmp_path / "demo" / name).stat().st_size > 0, name
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == last
+    # a rerun resumes everything (no re-simulation, no re-matching) and reports the same numbers
+    run_demo(tmp_path / "demo", cfg, progress=False)
+    assert json.loads(report.read_text().strip().splitlines()[-1]) == last
+
+
+def test_demo_refuses_another_scene_in_the_same_folder(tmp_path, capsys):
+    cfg = DemoConfig(scene="glossy-blob", scale=1 / 64, views=2, methods=("fullon",), simulate={"shadows": False, "supersample": 1})
+    from lumimvs.demo import simulate_capture
+
+    simulate_capture(cfg, tmp_path / "capture", progress=False)
+    assert main(["demo", "--out", str(tmp_path), "--scene", "painted-egg", "--scale", str(1 / 64), "--views", "2"]) == 2
+    assert "other settings" in capsys.readouterr().err
