@@ -1,5 +1,5 @@
 """Seconds per reference view of the multi-channel PatchMatch (photometric + geometric pass) at
-512 x 375 (the paper camera at 1/8) with C = 4 and the default settings, and how the time grows
+512 x 375 (the paper camera at 1/8) with C = 4 and the default settings (window radius 5, step 2), and how the time grows
 with pixels, channels and source views (log-log exponents).
 
 The scene is a textured sphere (r = 70 mm) on the turntable, seen by the 24 views. The time is
@@ -8,17 +8,19 @@ are per pixel, so the time is linear in the pixels, which the pixel exponent che
 the full image; ``seconds_per_view`` is that extrapolation and ``all_views_s`` is 24 times it.
 Target (issue 5): all 24 views in under 10 minutes on the 2-core machine.
 
-    python benchmarks/mvs_speed.py [--quick] [--threads N] [--device cpu|cuda] [--backend auto|torch|numba]
+    python benchmarks/mvs_speed.py [--quick] [--threads N] [--device cpu|cuda] [--backend auto|torch|numba] [--compare-torch]
 
 The same code runs on CUDA (``--device cuda``); raise ``chunk_size`` there. On the CPU the cost
 kernel is the fused numba kernel by default (``PatchMatchConfig.backend = "auto"``); the run also
-times the first row with both backends and prints the ratio numba / torch (CPU only). The numba
-kernel's threads follow the torch threads (``--threads``).
+times COLMAP's dense window (``window_step = 1``) and the other thread count, and with
+``--compare-torch`` the torch backend (ratio numba / torch, CPU only). The numba kernel's threads
+follow the torch threads (``--threads``).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -90,15 +92,14 @@ def time_view(K, cams, imgs, depths, mask, cfg, sources):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller pixel blocks (under a minute)")
-    ap.add_argument("--threads", type=int, default=1,
-                    help="torch threads (default 1: the kernels are many mid-sized ops, and on the shared "
-                         "2-core machine 2 threads measured slower; 0: torch's default)")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="torch (and numba) threads; 0: all cores. The other count (1, or 2) is timed too.")
+    ap.add_argument("--compare-torch", action="store_true", help="also time the torch backend (slow)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--backend", default="auto", choices=["auto", "torch", "numba"],
                     help="PatchMatchConfig.backend of the table (auto: numba on the CPU, torch elsewhere)")
     args = ap.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    torch.set_num_threads(args.threads or os.cpu_count() or 1)
     dev = args.device
     bh, bw = (16, 24) if args.quick else (32, 48)
     K, cams, imgs, depths, shape = scene(4, dev)
@@ -135,9 +136,23 @@ def main(argv=None):
         ts[S] = time_view(K, cams, imgs, depths, mask, cs, select_source_views(cams, 0, S))
         rows.append({"what": f"C=4, {S} sources, {px} px block", "s": f"{ts[S]:.2f}", "s / 1k px": f"{1000 * ts[S] / px:.2f}"})
     e_s = exponent(sorted(ts), [ts[s] for s in sorted(ts)])
+    # COLMAP's dense window (step 1) and the other thread count, same run
+    cs1 = PatchMatchConfig(window_step=1, backend=args.backend)
+    t_step1 = time_view(K, cams, imgs, depths, mask, cs1, src4)
+    rows.append({"what": f"C=4, 4 sources, window_step 1 (COLMAP), {px} px block", "s": f"{t_step1:.2f}",
+                 "s / 1k px": f"{1000 * t_step1 / px:.2f}"})
+    n_threads = torch.get_num_threads()
+    other = 1 if n_threads > 1 else min(2, os.cpu_count() or 1)
+    t_other = None
+    if other != n_threads:
+        torch.set_num_threads(other)
+        t_other = time_view(K, cams, imgs, depths, mask, cfg, src4)
+        torch.set_num_threads(n_threads)
+        rows.append({"what": f"C=4, 4 sources, {other} thread(s), {px} px block", "s": f"{t_other:.2f}",
+                     "s / 1k px": f"{1000 * t_other / px:.2f}"})
     # backends: the first row with both (CPU), same run, same machine state
     comparison = None
-    if dev == "cpu":
+    if dev == "cpu" and args.compare_torch:
         tb = {}
         for be in ("torch", "numba"):
             cb = PatchMatchConfig(backend=be)
@@ -163,6 +178,9 @@ def main(argv=None):
         "all_views_s": 24 * per_view, "measured_pixels": px, "measured_seconds": t, "extrapolated": True,
         "exponent_pixels": e_px, "exponent_channels": e_c, "exponent_sources": e_s,
         "device": dev, "quick": args.quick, "backend": backend, "backend_comparison": comparison,
+        "threads": n_threads, "seconds_per_view_window_step_1": t_step1 * H * W / px,
+        "other_threads": other if t_other is not None else None,
+        "seconds_per_view_other_threads": None if t_other is None else t_other * H * W / px,
         "config": cfg.to_dict(),
     })
 

@@ -33,7 +33,7 @@ def main(argv=None):
     ap.add_argument("--scenes", default=None, help="comma-separated subset of the built-in scenes")
     ap.add_argument("--methods", default="features,fullon,albedo-normal")
     ap.add_argument("--scale", type=float, default=0.125)
-    ap.add_argument("--views", type=int, default=24)
+    ap.add_argument("--views", type=int, default=None, help="turntable views (default: the rig's, 24)")
     ap.add_argument("--noise", default=None, help="comma-separated sigmas of the robustness study (features only)")
     ap.add_argument("--threads", type=int, default=None, help="torch / numba threads")
     ap.add_argument("--out", type=Path, default=Path("runs/quality"))
@@ -47,7 +47,7 @@ def main(argv=None):
     if args.quick:
         base.update(scale=1 / 32, views=12, taus=(2.5, 5.0), window_radius=3, num_iterations=3,
                     simulate={"shadows": False, "supersample": 1})
-    tag = "quick" if args.quick else f"{base['scale']:g}-{base['views']}v"
+    tag = "quick" if args.quick else f"{base['scale']:g}-{base['views'] or 24}v"
     results, rows, t0 = {}, [], time.perf_counter()
     for scene in scenes:
         cfg = DemoConfig(scene=scene, **base)

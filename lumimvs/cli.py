@@ -96,7 +96,7 @@ def rig_plot(spec, out, overwrite):
               help="Folder for the capture, the reconstructions and report.md (reruns resume).")
 @click.option("--scene", default="glossy-blob", show_default=True, help="Built-in scene (lumimvs simulate --list-scenes).")
 @click.option("--scale", type=float, default=0.125, show_default=True, help="Camera scale (0.125: 512 x 375).")
-@click.option("--views", type=click.IntRange(min=2), default=24, show_default=True, help="Turntable views.")
+@click.option("--views", type=click.IntRange(min=2), default=None, help="Turntable views (default: the rig's, 24).")
 @click.option("--method", "methods", multiple=True, type=click.Choice(["features", "fullon", "albedo-normal"]),
               help="Methods to run (repeatable; default all three).")
 @click.option("--model", default="default", show_default=True, help="Model folder (default: the shipped model).")

@@ -37,8 +37,8 @@ class DemoConfig:
     """Built-in scene (``lumimvs simulate --list-scenes``); glossy-blob is textureless and shiny."""
     scale: float = 0.125
     """Camera scale of the paper rig (0.125: 512 x 375 pixels, ~0.6 mm per pixel at the object)."""
-    views: int = 24
-    """Turntable views."""
+    views: int | None = None
+    """Turntable views (None: the rig's, 24 for the paper rig)."""
     methods: tuple[str, ...] = METHODS
     """Reconstruction methods: the learned ``features`` and the ``fullon`` / ``albedo-normal`` baselines."""
     model: str = "default"
