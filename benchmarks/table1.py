@@ -73,20 +73,25 @@ def main(argv=None):
         cfg = TrainConfig(rig=preset, network=net_cfg, eval_batches=batches, threads=args.threads,
                           checkpoint_every=max(500, steps // 4), **split_steps(steps, branch))
         run_dir = args.out / f"{preset}-{steps}" / name
-        t0 = time.perf_counter()
+        seconds = None  # a configuration finished by an earlier invocation has no time of this one
         if not (run_dir / "model" / "model.json").exists():
+            t0 = time.perf_counter()
             run(cfg, run_dir, resume=(run_dir / "config.json").exists(), progress=False)
-        seconds = time.perf_counter() - t0
+            seconds = time.perf_counter() - t0
         ev = evaluate_model(load_model(run_dir / "model", rig=rig), rig, n_batches=batches)
         results[name] = {"l_main": ev["l_main"], "stderr": ev["stderr"], "measurements": net_cfg["m_sensitive"] + net_cfg["m_insensitive"],
                          "paper": PAPER.get(name), "train_seconds": seconds}
         rows.append({"config": name, "measurements": results[name]["measurements"], "L_main": f"{ev['l_main']:.2f} +- {ev['stderr']:.2f}",
-                     "paper (500K steps)": PAPER.get(name, "-"), "train s": f"{seconds:.0f}"})
+                     "paper (500K steps)": PAPER.get(name, "-"),
+                     "train s": "earlier" if seconds is None else f"{seconds:.0f}"})
         print_table(rows, list(rows[0]))
     better = None
     if "B3+5" in results and "B5+3" in results:
         better = "3+5" if results["B3+5"]["l_main"] <= results["B5+3"]["l_main"] else "5+3"
-        print(f"split: 3+5 {results['B3+5']['l_main']:.2f} vs 5+3 {results['B5+3']['l_main']:.2f} -> {better} is better")
+        a, b = results["B3+5"], results["B5+3"]
+        diff, se = abs(a["l_main"] - b["l_main"]), (a["stderr"] ** 2 + b["stderr"] ** 2) ** 0.5
+        print(f"split: 3+5 {a['l_main']:.2f} vs 5+3 {b['l_main']:.2f} -> {better} is better by {diff:.2f} "
+              f"({diff / se:.1f} standard errors of the difference)")
     finish("table1", {"preset": preset, "steps": steps, "batches": batches, "results": results, "better_split": better,
                       "quick": args.quick})
 

@@ -106,7 +106,7 @@ def transform_measurements(net, meas: np.ndarray, view_spec: np.ndarray, batch: 
     with torch.inference_mode():
         for s in range(0, n * C, batch):
             x = torch.as_tensor(flat[s:s + batch], dtype=torch.float32, device=device)
-            f = net.features_from_measurements(*net.split_measurements(x), view)
+            f = net.fast_features(x, view)  # inference-only fast path, same features (lumimvs.model.inference)
             out.reshape(n * C, d)[s:s + batch] = f.cpu().numpy()
     return out.reshape(n, C * d)
 

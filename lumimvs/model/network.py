@@ -356,6 +356,19 @@ class FeatureNet(nn.Module):
         """Lumitexels ``(..., L)`` + view specifications ``(..., V)`` -> features ``(..., d)``."""
         return self.features_from_measurements(*self.measure(lumitexels, branch), view_spec, branch)
 
+    def fast_features(self, measurements: torch.Tensor, view_spec: torch.Tensor, branch: str | None = None,
+                      batch: int | None = None) -> torch.Tensor:
+        """Inference only: ``features_from_measurements(*split_measurements(measurements), view_spec, branch)``.
+
+        ``measurements (N, m)``, ``view_spec (N, V)`` or ``(V,)``; the same features up to float
+        rounding, closer to the matmul rate (``lumimvs.model.inference``), without autograd.
+        The evaluator is built from the current weights on every call (copying them costs a few
+        ms, far less than a call of thousands of rows), so it can never use stale weights.
+        """
+        from lumimvs.model.inference import DEFAULT_BATCH, FeatureInference
+
+        return FeatureInference(self, batch or DEFAULT_BATCH, branch).features(measurements, view_spec)
+
     def _with_view(self, x: torch.Tensor, view_spec: torch.Tensor) -> torch.Tensor:
         view = torch.as_tensor(view_spec, dtype=x.dtype, device=x.device)
         if view.shape[-1:] != (self.config.view_dim,):
