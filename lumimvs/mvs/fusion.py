@@ -18,7 +18,8 @@ The algorithm of COLMAP's ``StereoFusion`` (``src/colmap/mvs/fusion.cc``), step 
   (``statistic = "mean"``, the lumimvs default, see ``FusionConfig.statistic``); plus the number
   of distinct views among the members.
 
-Differences from COLMAP: the overlapping views of a view are the ``check_num_images`` views nearest
+Differences from COLMAP: the defaults of ``max_reproj_error`` and ``min_num_pixels`` (see
+``FusionConfig``); the overlapping views of a view are the ``check_num_images`` views nearest
 by optical-axis angle (COLMAP ranks them by the number of shared sparse points, which a lightstage
 capture does not have; pass ``overlap`` to give your own ranking); there is no mask or bounding-box
 option (mask the depth maps instead); the position statistic defaults to the mean.
@@ -44,14 +45,19 @@ from lumimvs.mvs.patchmatch import select_source_views
 class FusionConfig:
     """Fusion options (COLMAP's ``StereoFusionOptions`` names and defaults)."""
 
-    min_num_pixels: int = 5
-    """Minimum number of fused pixels for a point (COLMAP 5)."""
+    min_num_pixels: int = 3
+    """Minimum number of fused pixels for a point (lumimvs 3, COLMAP 5; see ``max_reproj_error``)."""
     max_num_pixels: int = 10000
     """Maximum number of pixels fused into one point (COLMAP 10000)."""
     max_traversal_depth: int = 100
     """Maximum depth of the depth-first traversal (COLMAP 100)."""
-    max_reproj_error: float = 2.0
-    """Pixels (COLMAP 2)."""
+    max_reproj_error: float = 0.5
+    """Pixels (lumimvs 0.5, COLMAP 2). A cluster takes the pixels within this radius of the reference
+    projection in every view, so the fused cloud is about that much sparser than a depth map; COLMAP's
+    2 px suits full-resolution photos. Fusing the ground-truth depth maps of the glossy-blob capture
+    at 512 x 375 (0.6 mm per pixel), the cloud covers 81 % of the surface at 1 mm with COLMAP's
+    2 px / 5 pixels and 97 % with 0.5 px / 3; on the learned features' depth maps the F-score at
+    1 mm rises from 0.58 to 0.68 (accuracy 72 -> 76 %, completeness 48 -> 62 %)."""
     max_depth_error: float = 0.01
     """Relative depth error (COLMAP 0.01)."""
     max_normal_error: float = 10.0

@@ -123,11 +123,15 @@ def test_agrees_with_pycolmap(jittered_sphere, tmp_path):
     assert all(len(set(shared[i][overlap[i]].tolist())) == 23 for i in range(24))
     ws = write_dense_workspace(tmp_path / "ws", s["K"], s["cams"], depths, normals, colors, sparse,
                                sparse_visibility=vis)
+    cfg = FusionConfig(statistic="median", max_reproj_error=2.0, min_num_pixels=5)  # COLMAP's defaults
     opts = pycolmap.StereoFusionOptions()
     opts.num_threads = 1
+    for name in ("min_num_pixels", "max_num_pixels", "max_traversal_depth", "max_reproj_error", "max_depth_error",
+                 "max_normal_error", "check_num_images"):
+        setattr(opts, name, getattr(cfg, name))
     pycolmap.stereo_fusion(str(ws / "fused.ply"), str(ws), options=opts, output_type="ply")
     ref, _ = read_points_ply(ws / "fused.ply")
-    mine = fuse(depths, normals, s["K"], s["cams"], colors=colors, config=FusionConfig(statistic="median"))
+    mine = fuse(depths, normals, s["K"], s["cams"], colors=colors, config=cfg)
     assert abs(len(mine) - len(ref)) <= 0.1 * len(ref), (len(mine), len(ref))
     # The traversal is chaotic: a decision at a threshold that flips under float rounding changes the
     # clusters after it (a 1e-7 relative perturbation of our own depths moves ~20 % of our points by
