@@ -147,8 +147,8 @@ def register(cli: click.Group) -> None:
     @click.option("--window-radius", type=click.IntRange(min=0), default=5, show_default=True)
     @click.option("--iterations", type=click.IntRange(min=1), default=5, show_default=True)
     @click.option("--source-views", type=click.IntRange(min=1), default=4, show_default=True)
-    @click.option("--min-pixels", type=click.IntRange(min=1), default=5, show_default=True,
-                  help="Fusion: pixels a point needs (COLMAP's min_num_pixels).")
+    @click.option("--min-pixels", type=click.IntRange(min=1), default=None,
+                  help="Fusion: pixels a point needs (min_num_pixels; default: lumimvs's fusion default).")
     @click.option("--device", default="auto", show_default=True)
     @click.option("--overwrite", is_flag=True, help="Redo every stage.")
     @click.option("--quiet", is_flag=True)
@@ -164,7 +164,7 @@ def register(cli: click.Group) -> None:
             match_brightness=not no_brightness_match,
             patchmatch=PatchMatchConfig(window_radius=window_radius, num_iterations=iterations,
                                         num_source_views=source_views),
-            fusion=FusionConfig(min_num_pixels=min_pixels))
+            fusion=FusionConfig() if min_pixels is None else FusionConfig(min_num_pixels=min_pixels))
         ply = run_rec(cfg, root, obj_name, out, overwrite=overwrite, progress=not quiet)
         doc = json.loads((Path(out) / "reconstruct.json").read_text())
         t = doc["timings"]
