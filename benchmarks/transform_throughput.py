@@ -10,7 +10,8 @@ with the matmul (so a busy machine slows all three alike), the best of ``--repea
 * ``plain``: ``FeatureNet.features_from_measurements`` (the training forward) in chunks of
   ``--plain-batch`` rows, as the feature transform ran it before the fast path;
 * ``fast``: ``lumimvs.model.inference.FeatureInference`` (preallocated ``addmm``, in-place
-  LeakyReLU, cache-sized chunks of ``--batch`` rows, folded input scale and view columns).
+  LeakyReLU, cache-sized chunks of ``--batch`` rows, folded input scale and view columns; with
+  several threads, one chunk per thread at a time instead of every GEMM split across threads).
 
 The headline figures (``features_per_s``, ``gflops``) are the fast path's.
 

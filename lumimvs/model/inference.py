@@ -13,7 +13,9 @@ the small layers run at memory speed. ``FeatureInference`` evaluates the same fu
 * the view specification folded into the first layer after which it enters (a split weight: the
   measurement columns by GEMM, the view columns as one more GEMM, or as a bias when one view
   specification serves the whole input, the usual case of one image);
-* the combine layer split into its two column blocks, so the branch codes need no concatenation.
+* the combine layer split into its two column blocks, so the branch codes need no concatenation;
+* with several CPU threads, whole chunks per thread (single-threaded GEMMs, a shared queue of
+  chunks) instead of every GEMM split across the threads.
 
 It is a snapshot of the network's weights when it is built (``FeatureNet.fast_features`` keeps one
 and rebuilds it when a weight changes). Results equal the plain forward up to float rounding
@@ -21,6 +23,9 @@ and rebuilds it when a weight changes). Results equal the plain forward up to fl
 """
 
 from __future__ import annotations
+
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import torch
 from torch import nn
@@ -94,11 +99,21 @@ class FeatureInference:
         net: the network (any mode, any branch set); its weights are copied now.
         batch: rows per chunk.
         branch: which output, as in ``features_from_measurements`` (default the model's own).
+        workers: CPU threads that take chunks from a shared queue, each running single-threaded
+            GEMMs (default: ``torch.get_num_threads()`` at call time; always 1 on a GPU). Splitting
+            the rows rather than every GEMM means no thread barrier per layer: with PyTorch's own
+            threading, a 1024-row chunk has ~20 barriers, and on a machine whose cores are shared
+            one descheduled thread stalls every one of them (measured with 2 threads next to other
+            jobs: 0.4x the plain forward). While it runs, ``torch.set_num_threads`` is 1 for the
+            whole process (restored afterwards).
     """
 
-    def __init__(self, net: FeatureNet, batch: int = DEFAULT_BATCH, branch: str | None = None):
+    def __init__(self, net: FeatureNet, batch: int = DEFAULT_BATCH, branch: str | None = None,
+                 workers: int | None = None):
         if batch < 1:
             raise ValueError(f"batch must be positive, got {batch}")
+        if workers is not None and workers < 1:
+            raise ValueError(f"workers must be positive, got {workers}")
         c = net.config
         self.config = c
         self.branch = net._resolve_branch(branch)
@@ -108,6 +123,7 @@ class FeatureInference:
         self.d = c.out_dim(self.branch)
         p = next(net.parameters())
         self.device, self.dtype = p.device, p.dtype
+        self.workers = workers
         slope = c.leaky_slope
         m_s = c.raw_inputs if c.raw_mode else c.m_sensitive
         m_i = c.raw_inputs if c.raw_mode else c.m_insensitive
@@ -125,17 +141,35 @@ class FeatureInference:
                 w = net.combine.weight.detach()
                 ds = c.d_sensitive
                 self.comb_s_t, self.comb_i_t = w[:, :ds].t().contiguous(), w[:, ds:].t().contiguous()
-        self._bufs: dict[int, tuple] = {}
+        self._bufs: dict[tuple[int, int], tuple] = {}
 
-    def _buffers(self, b: int) -> tuple:
-        """Per-layer activations for a chunk of ``b`` rows (views of one allocation per size)."""
-        if b not in self._bufs:
+    def _buffers(self, worker: int, b: int) -> tuple:
+        """Per-layer activations of one worker for a chunk of ``b`` rows."""
+        key = (worker, b)
+        if key not in self._bufs:
             new = lambda *s: torch.empty(*s, device=self.device, dtype=self.dtype)  # noqa: E731
             sb = [new(b, w) for w in self.sens.widths] if self.sens else None
             pb = [new(b, w) for w in self.pre.widths] if self.pre else None
             qb = [new(b, w) for w in self.post.widths] if self.post else None
-            self._bufs[b] = (sb, pb, qb, new(b, self.m_i) if self.pre else None)
-        return self._bufs[b]
+            self._bufs[key] = (sb, pb, qb, new(b, self.m_i) if self.pre else None)
+        return self._bufs[key]
+
+    def _chunk(self, worker: int, s: int, e: int, x_s, x_i, view, out: torch.Tensor) -> None:
+        """Rows ``s:e`` into ``out[s:e]``; ``view`` is ``None`` when folded into the biases."""
+        sb, pb, qb, nb = self._buffers(worker, e - s)
+        v = None if view is None else view[s:e]
+        dst = out[s:e]
+        if self.branch == "both":
+            hs = _normalize_(self.sens.run(x_s[s:e], v, sb))
+            xi = torch.nn.functional.normalize(x_i[s:e], dim=-1, eps=_NORM_EPS, out=nb)
+            hi = _normalize_(self.post.run(self.pre.run(xi, None, pb), v, qb))
+            torch.mm(hs, self.comb_s_t, out=dst)  # combine(cat(hs, hi)) without the concatenation
+            dst.addmm_(hi, self.comb_i_t)
+        elif self.branch == "sensitive":
+            _normalize_(self.sens.run(x_s[s:e], v, sb, out=dst))
+        else:
+            xi = torch.nn.functional.normalize(x_i[s:e], dim=-1, eps=_NORM_EPS, out=nb)
+            _normalize_(self.post.run(self.pre.run(xi, None, pb), v, qb, out=dst))
 
     @torch.inference_mode()
     def features_from_measurements(self, meas_sens: torch.Tensor | None, meas_insens: torch.Tensor | None,
@@ -169,22 +203,33 @@ class FeatureInference:
             out = torch.empty(n, self.d, device=self.device, dtype=self.dtype)
         elif out.shape != (n, self.d) or not out.is_contiguous():
             raise ValueError(f"out must be a contiguous ({n}, {self.d}) tensor")
-        for s in range(0, n, self.batch):
-            e = min(n, s + self.batch)
-            sb, pb, qb, nb = self._buffers(e - s)
-            v = None if shared else view[s:e]
-            dst = out[s:e]
-            if self.branch == "both":
-                hs = _normalize_(self.sens.run(x_s[s:e], v, sb))
-                xi = torch.nn.functional.normalize(x_i[s:e], dim=-1, eps=_NORM_EPS, out=nb)
-                hi = _normalize_(self.post.run(self.pre.run(xi, None, pb), v, qb))
-                torch.mm(hs, self.comb_s_t, out=dst)
-                dst.addmm_(hi, self.comb_i_t)
-            elif self.branch == "sensitive":
-                _normalize_(self.sens.run(x_s[s:e], v, sb, out=dst))
-            else:
-                xi = torch.nn.functional.normalize(x_i[s:e], dim=-1, eps=_NORM_EPS, out=nb)
-                _normalize_(self.post.run(self.pre.run(xi, None, pb), v, qb, out=dst))
+        view = None if shared else view
+        starts = range(0, n, self.batch)
+        workers = 1 if self.device.type != "cpu" else (self.workers or torch.get_num_threads())
+        workers = min(workers, len(starts))
+        if workers <= 1:
+            for s in starts:
+                self._chunk(0, s, min(n, s + self.batch), x_s, x_i, view, out)
+            return out
+        queue = iter(starts)
+        lock = threading.Lock()
+
+        def work(w: int) -> None:
+            with torch.inference_mode():  # thread-local: each worker enters it itself
+                while True:
+                    with lock:
+                        s = next(queue, None)
+                    if s is None:
+                        return
+                    self._chunk(w, s, min(n, s + self.batch), x_s, x_i, view, out)
+
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # each worker's GEMMs single-threaded (see the class docstring)
+        try:
+            with ThreadPoolExecutor(workers) as pool:
+                list(pool.map(work, range(workers)))  # list(): re-raises a worker's exception
+        finally:
+            torch.set_num_threads(threads)
         return out
 
     def features(self, measurements: torch.Tensor, view_spec: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:

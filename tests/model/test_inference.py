@@ -108,3 +108,17 @@ def test_out_argument_and_errors():
         fast.features(meas, view[:, :1])
     with pytest.raises(ValueError):
         FeatureInference(net, batch=0)
+
+
+def test_worker_threads_give_the_same_features_and_restore_the_thread_count():
+    net = scrambled(NetworkConfig(n_leds=12, **SMALL))
+    meas, view = inputs(net, 53)
+    want = plain(net, meas, view)
+    before = torch.get_num_threads()
+    for workers in (2, 3):  # chunks of 5 rows handed out to the workers in turn
+        fast = FeatureInference(net, batch=5, workers=workers)
+        assert torch.allclose(fast.features(meas, view), want, atol=1e-6)
+        assert torch.allclose(fast.features(meas, view[0]), plain(net, meas, view[0]), atol=1e-6)
+        assert torch.get_num_threads() == before
+    with pytest.raises(ValueError):
+        FeatureInference(net, workers=0)
