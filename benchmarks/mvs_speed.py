@@ -1,12 +1,13 @@
 """Seconds per reference view of the multi-channel PatchMatch (photometric + geometric pass) at
-512 x 375 (the paper camera at 1/8) with C = 4 and the default settings (window radius 5, step 2), and how the time grows
-with pixels, channels and source views (log-log exponents).
+512 x 375 (the paper camera at 1/8) with C = 4 and the default settings (window radius 5, step 2),
+and how the time grows with pixels, channels and source views (log-log exponents).
 
-The scene is a textured sphere (r = 70 mm) on the turntable, seen by the 24 views. The time is
-measured on a block of pixels at the image centre (a reference mask; the propagation and costs
-are per pixel, so the time is linear in the pixels, which the pixel exponent checks) and scaled to
-the full image; ``seconds_per_view`` is that extrapolation and ``all_views_s`` is 24 times it.
-Target (issue 5): all 24 views in under 10 minutes on the 2-core machine.
+The scene is a textured sphere (r = 70 mm, 22 % of the frame) on the turntable, seen by 24 views.
+``seconds_per_view`` is measured on whole views (0 and 12) with the object's mask, as the
+pipeline runs them (pixels off the object carry no hypothesis); ``all_views_s`` is 24 times it.
+The smaller rows time a block of pixels at the image centre (a reference mask), from which
+``full_frame_seconds_per_view`` extrapolates a frame entirely covered by the object, and the
+exponents. Target (issue 5): all 24 views in under 10 minutes on the 2-core machine.
 
     python benchmarks/mvs_speed.py [--quick] [--threads N] [--device cpu|cuda] [--backend auto|torch|numba] [--compare-torch]
 
@@ -77,12 +78,13 @@ def warm_up(K, cams, imgs, depths, shape, cfg, sources):
     time_view(K, cams, imgs, depths, block_mask(shape, 2, 2, imgs[0].device), cfg, sources)
 
 
-def time_view(K, cams, imgs, depths, mask, cfg, sources):
-    masks = [mask] + [torch.ones_like(mask)] * (len(imgs) - 1)
+def time_view(K, cams, imgs, depths, mask, cfg, sources, ref=0):
+    masks = [torch.ones_like(mask)] * len(imgs)
+    masks[ref] = mask
 
     def run():
-        r = run_patchmatch(imgs, K, cams, 0, sources, cfg, masks, apply_filter=False)
-        run_patchmatch(imgs, K, cams, 0, sources, cfg, masks, init=(r.depth, r.normal), source_depths=depths)
+        r = run_patchmatch(imgs, K, cams, ref, sources, cfg, masks, apply_filter=False)
+        run_patchmatch(imgs, K, cams, ref, sources, cfg, masks, init=(r.depth, r.normal), source_depths=depths)
         if imgs[0].is_cuda:
             torch.cuda.synchronize()
 
@@ -110,10 +112,20 @@ def main(argv=None):
     src4 = select_source_views(cams, 0, 4)
     mask = block_mask(shape, bh, bw, dev)
     warm_up(K, cams, imgs, depths, shape, cfg, src4)
+    # the headline: whole views of the object (its mask, as the pipeline runs them)
+    full_views = [0] if args.quick else [0, 12]
+    t_full = []
+    for v in full_views:
+        obj = depths[v] > 0
+        t_full.append(time_view(K, cams, imgs, depths, obj, cfg, select_source_views(cams, v, 4), ref=v))
+    per_view = float(np.mean(t_full))
+    obj_px = int((depths[0] > 0).sum())
+    rows = [{"what": f"C=4, 4 sources, whole view {v} ({int((depths[v] > 0).sum())} object px)", "s": f"{tv:.2f}",
+             "s / 1k px": f"{1000 * tv / int((depths[v] > 0).sum()):.2f}"} for v, tv in zip(full_views, t_full)]
     t = time_view(K, cams, imgs, depths, mask, cfg, src4)
     px = bh * bw
-    per_view = t * H * W / px
-    rows = [{"what": f"C=4, 4 sources, {px} px block", "s": f"{t:.2f}", "s / 1k px": f"{1000 * t / px:.2f}"}]
+    frame_per_view = t * H * W / px
+    rows.append({"what": f"C=4, 4 sources, {px} px block", "s": f"{t:.2f}", "s / 1k px": f"{1000 * t / px:.2f}"})
 
     def exponent(xs, ts):
         return float(np.polyfit(np.log(xs), np.log(ts), 1)[0])
@@ -172,15 +184,17 @@ def main(argv=None):
                       "s per view": f"{comparison[be + '_seconds_per_view']:.1f}"} for be in ("torch", "numba")],
                     ["backend", f"s ({px} px)", "s per view"])
         print(f"ratio numba / torch: {comparison['ratio_numba_over_torch']:.3f}")
-    print(f"extrapolated: {per_view:.1f} s per view, {24 * per_view / 60:.1f} min for 24 views (target < 10 min)")
+    print(f"measured: {per_view:.1f} s per view of the object ({obj_px} of {H * W} px), {24 * per_view / 60:.1f} min for "
+          f"24 views (target < 10 min); a frame full of object: {frame_per_view:.1f} s per view (extrapolated)")
     finish("mvs_speed", {
         "seconds_per_view": per_view, "views": 24, "width": W, "height": H, "channels": 4,
-        "all_views_s": 24 * per_view, "measured_pixels": px, "measured_seconds": t, "extrapolated": True,
+        "all_views_s": 24 * per_view, "object_pixels": obj_px, "full_views_timed": full_views,
+        "full_frame_seconds_per_view": frame_per_view, "block_pixels": px, "block_seconds": t,
         "exponent_pixels": e_px, "exponent_channels": e_c, "exponent_sources": e_s,
         "device": dev, "quick": args.quick, "backend": backend, "backend_comparison": comparison,
-        "threads": n_threads, "seconds_per_view_window_step_1": t_step1 * H * W / px,
+        "threads": n_threads, "full_frame_seconds_per_view_window_step_1": t_step1 * H * W / px,
         "other_threads": other if t_other is not None else None,
-        "seconds_per_view_other_threads": None if t_other is None else t_other * H * W / px,
+        "full_frame_seconds_per_view_other_threads": None if t_other is None else t_other * H * W / px,
         "config": cfg.to_dict(),
     })
 

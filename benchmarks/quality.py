@@ -5,7 +5,8 @@
 
     python benchmarks/quality.py [--quick] [--scenes a,b] [--noise 0,0.01,0.05] [--out runs/quality]
 
-Captures and reconstructions are cached under ``--out`` (reruns resume). Prints a markdown table
+Captures and reconstructions are cached under ``--out`` (reruns resume; the layout is the demo's,
+so ``--out`` can point at a demo folder: ``OUT/0.125-24v/glossy-blob`` -> ``out/demo``). Prints a markdown table
 (paste it into docs/results.md), writes ``benchmarks/results/quality.json``, and ends with the line
 ``{"tau": 1.0, "results": {SCENE: {METHOD: {"accuracy": a, "completeness": c, "fscore": f}}}}``.
 ``--quick``: 1/32 scale (128 x 94), 12 views, no shadows, window radius 3, 3 iterations, taus
@@ -61,6 +62,9 @@ def main(argv=None):
     if args.noise:
         scene = scenes[0]
         for sigma in (float(s) for s in args.noise.split(",")):
+            if sigma == 0 and "features" in results[scene]:
+                robustness[sigma] = results[scene]["features"]  # the table's own run
+                continue
             cfg = DemoConfig(scene=scene, **{**base, "methods": ("features",)}, measurement_noise=sigma)
             root = args.out / tag / scene
             robustness[sigma] = run_scene(cfg, root / "capture", root, suffix=f"-noise{sigma:g}")["features"]
