@@ -135,6 +135,18 @@ def _display(img: np.ndarray) -> np.ndarray:
     return np.clip(img / hi, 0, 1) ** (1 / 2.2)
 
 
+def object_box(capture_dir: Path, view: int = 0, margin: int = 8) -> tuple[slice, slice]:
+    """Rows and columns of the object's bounding box in ``view`` (from its mask), with a margin."""
+    from lumimvs.capture.format import load_capture
+    from lumimvs.features.transform import view_mask
+
+    cap = load_capture(capture_dir)
+    ys, xs = np.nonzero(view_mask(cap, view))
+    H, W = cap.image.height, cap.image.width
+    return (slice(max(0, ys.min() - margin), min(H, ys.max() + margin + 1)),
+            slice(max(0, xs.min() - margin), min(W, xs.max() + margin + 1)))
+
+
 def _figure_row(path: Path, images: list[np.ndarray], titles: list[str], suptitle: str, cmap=None) -> Path:
     import matplotlib
 
@@ -162,6 +174,7 @@ def draw_inputs(capture_dir: Path, rec_root: Path, methods, out: Path, view: int
     from lumimvs.io.images import read_image
 
     cap = load_capture(capture_dir)
+    box = object_box(capture_dir, view)
     images, titles = [], []
     if cap.has_set("fullon"):
         images.append(_display(cap.photos(view, "fullon")[0]))
@@ -173,26 +186,26 @@ def draw_inputs(capture_dir: Path, rec_root: Path, methods, out: Path, view: int
         if p.exists():
             images.append(read_image(p))
             titles.append(f"{m}: matched image (3 channels)")
-    return _figure_row(out, images, titles, "inputs of the stereo matching")
+    return _figure_row(out, [im[box] for im in images], titles, f"inputs of the stereo matching (view {view})")
 
 
-def draw_depths(rec_root: Path, methods, out: Path, view: int = 0) -> Path:
+def draw_depths(capture_dir: Path, rec_root: Path, methods, out: Path, view: int = 0) -> Path:
     from lumimvs.mvs.maps import read_maps
 
+    from lumimvs.capture.format import load_capture
+    from lumimvs.features.transform import view_mask
+
+    box = object_box(capture_dir, view)
+    n_obj = max(1, int(view_mask(load_capture(capture_dir), view).sum()))
     images, titles = [], []
-    lo = hi = None
-    maps = {}
-    for m in methods:
-        d, _ = read_maps(rec_root / m / "mvs", f"{view:02d}")
-        maps[m] = d
-        v = d[d > 0]
-        if v.size:
-            lo = v.min() if lo is None else min(lo, v.min())
-            hi = v.max() if hi is None else max(hi, v.max())
+    maps = {m: read_maps(rec_root / m / "mvs", f"{view:02d}")[0] for m in methods}
+    # one colour range for all: the 1-99 % depths of the first method (outliers saturate)
+    ref = next((d[d > 0] for d in maps.values() if (d > 0).any()), np.array([0.0, 1.0]))
+    lo, hi = np.percentile(ref, [1, 99])
     for m, d in maps.items():
-        img = np.where(d > 0, d, np.nan)
+        img = np.where(d > 0, d, np.nan)[box]
         images.append(img)
-        titles.append(f"{m}: {100 * np.mean(d > 0):.0f} % of pixels")
+        titles.append(f"{m}: {100 * np.sum(d > 0) / n_obj:.0f} % of the object's pixels")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -232,6 +245,7 @@ def draw_clouds(capture_dir: Path, results: dict, out: Path, tau: float = 1.0, v
     K = cap.rig.camera.K
     surface, _ = load_ground_truth(capture_dir)
     tree = cKDTree(surface)
+    rows, cols = object_box(capture_dir, view)
     fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 3.9), squeeze=False)
     sc = None
     for ax, (method, r) in zip(axes[0], results.items()):
@@ -242,8 +256,8 @@ def draw_clouds(capture_dir: Path, results: dict, out: Path, tau: float = 1.0, v
         u = K[0, 0] * Y[order, 0] / Y[order, 2] + K[0, 2]
         v = K[1, 1] * Y[order, 1] / Y[order, 2] + K[1, 2]
         sc = ax.scatter(u, v, c=err[order], s=0.4, cmap="viridis", vmin=0, vmax=2 * tau, linewidths=0)
-        ax.set_xlim(0, cap.image.width)
-        ax.set_ylim(cap.image.height, 0)
+        ax.set_xlim(cols.start, cols.stop)
+        ax.set_ylim(rows.stop, rows.start)
         ax.set_aspect("equal")
         ax.set_facecolor("black")
         ax.set_xticks([])
@@ -305,7 +319,7 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, progress: bool = Tr
     tau = 1.0 if 1.0 in cfg.taus else cfg.taus[0]
     pics = {
         "inputs": draw_inputs(capture_dir, out, cfg.methods, out / "inputs.png"),
-        "depth": draw_depths(out, cfg.methods, out / "depth.png"),
+        "depth": draw_depths(capture_dir, out, cfg.methods, out / "depth.png"),
         "clouds": draw_clouds(capture_dir, results, out / "clouds.png", tau),
         "errors": draw_error_bars(results, out / "errors.png"),
     }
