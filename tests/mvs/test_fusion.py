@@ -95,7 +95,6 @@ def test_kernel_equals_reference(jittered_sphere):
 def test_agrees_with_pycolmap(jittered_sphere, tmp_path):
     """COLMAP's algorithm on the same maps: the same points (count within 10 %, positions within 0.1 mm)."""
     pycolmap = pytest.importorskip("pycolmap")
-    from mvs_scenes import sphere_samples
     from scipy.spatial import cKDTree
 
     from lumimvs.io.colmap import write_dense_workspace
