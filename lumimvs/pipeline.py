@@ -68,23 +68,21 @@ def _colour_images(capture, rec: Path) -> list[np.ndarray]:
     return [read_image(rec / "features" / f"{v:02d}.png") for v in range(capture.num_views)]
 
 
-def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
-        progress: bool = True) -> Path:
-    """Reconstruct a capture into ``out_dir``; returns the path of ``points.ply``."""
-    rec = Path(out_dir)
-    capture = load_capture(capture_dir)
-    fdir = run_features(cfg.features, capture_dir, rec, overwrite=overwrite, progress=progress)
-    V = capture.num_views
-    if V < 2:
-        raise LumimvsError(f"{capture.root}: a reconstruction needs at least two views, the capture has {V}")
-    device = resolve_device(cfg.features.device)
-    images = [torch.from_numpy(np.load(fdir / f"{v:02d}.npy")).permute(2, 0, 1).contiguous().to(device) for v in range(V)]
-    masks = [torch.from_numpy(read_image(rec / "masks" / f"{v:02d}.png") > 127).to(device) for v in range(V)]
-    K = capture.rig.camera.K
-    if capture.rig.camera.has_distortion:
-        raise LumimvsError("PatchMatch needs undistorted photos; this rig's camera has distortion (undistort first)")
-    cams = cams_from_object(capture)
-    pm = cfg.patchmatch
+def load_feature_maps(rec: Path, num_views: int, device) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """``REC/features/NN.npy`` as ``(C, H, W)`` tensors and ``REC/masks/NN.png`` as bool ``(H, W)``."""
+    images = [torch.from_numpy(np.load(rec / "features" / f"{v:02d}.npy")).permute(2, 0, 1).contiguous().to(device)
+              for v in range(num_views)]
+    masks = [torch.from_numpy(read_image(rec / "masks" / f"{v:02d}.png") > 127).to(device) for v in range(num_views)]
+    return images, masks
+
+
+def patchmatch_views(images, masks, K, cams, pm: PatchMatchConfig, rec: Path, overwrite: bool = False,
+                     progress: bool = True) -> Path:
+    """The photometric pass over every view, then (``pm.geom_consistency``) the geometric pass,
+    each view's maps written as it finishes and skipped when already there (unless ``overwrite``).
+    Returns the folder of the final maps (``REC/mvs`` or ``REC/mvs/photometric``)."""
+    V = len(images)
+    device = images[0].device
     sources = {v: select_source_views(cams, v, pm.num_source_views, pm.min_triangulation_angle) for v in range(V)}
     photo_dir, geo_dir = rec / "mvs" / "photometric", rec / "mvs"
 
@@ -97,6 +95,7 @@ def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, ov
             r = run_patchmatch(images, K, cams, v, sources[v], pm, masks, apply_filter=pm.filter and not pm.geom_consistency)
             write_maps(photo_dir, f"{v:02d}", r.depth, r.normal, r.cost, colmap=False, previews=False)
         bar.update(1)
+    final_dir = photo_dir
     if pm.geom_consistency:
         photo = [read_maps(photo_dir, f"{v:02d}") for v in range(V)]
         depths = [torch.from_numpy(d).to(device) for d, _ in photo]
@@ -107,9 +106,26 @@ def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, ov
                 write_maps(geo_dir, f"{v:02d}", r.depth, r.normal, r.cost)
             bar.update(1)
         final_dir = geo_dir
-    else:
-        final_dir = photo_dir
     bar.close()
+    return final_dir
+
+
+def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
+        progress: bool = True) -> Path:
+    """Reconstruct a capture into ``out_dir``; returns the path of ``points.ply``."""
+    rec = Path(out_dir)
+    capture = load_capture(capture_dir)
+    run_features(cfg.features, capture_dir, rec, overwrite=overwrite, progress=progress)  # REC/features, REC/masks
+    V = capture.num_views
+    if V < 2:
+        raise LumimvsError(f"{capture.root}: a reconstruction needs at least two views, the capture has {V}")
+    device = resolve_device(cfg.features.device)
+    images, masks = load_feature_maps(rec, V, device)
+    K = capture.rig.camera.K
+    if capture.rig.camera.has_distortion:
+        raise LumimvsError("PatchMatch needs undistorted photos; this rig's camera has distortion (undistort first)")
+    cams = cams_from_object(capture)
+    final_dir = patchmatch_views(images, masks, K, cams, cfg.patchmatch, rec, overwrite, progress)
     maps = [read_maps(final_dir, f"{v:02d}") for v in range(V)]
     pts = fuse([d for d, _ in maps], [n for _, n in maps], K, cams, _colour_images(capture, rec), cfg.fusion)
     if len(pts) == 0:

@@ -37,7 +37,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from lumimvs.datasets.diligent_mv import DiligentObject, open_object
@@ -45,11 +44,12 @@ from lumimvs.errors import LumimvsError
 from lumimvs.features.pca import fit_pca
 from lumimvs.features.transform import resolve_device, transform_measurements
 from lumimvs.io.files import OutputExistsError, atomic_path, write_json_atomic
-from lumimvs.io.images import read_image, write_png
+from lumimvs.io.images import write_png
 from lumimvs.io.ply import write_points_ply
 from lumimvs.mvs.fusion import FusionConfig, fuse
-from lumimvs.mvs.maps import read_maps, write_maps
-from lumimvs.mvs.patchmatch import PatchMatchConfig, run_patchmatch, select_source_views
+from lumimvs.mvs.maps import read_maps
+from lumimvs.mvs.patchmatch import PatchMatchConfig
+from lumimvs.pipeline import load_feature_maps, patchmatch_views
 
 METHODS = ("features", "mean-photo")
 LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
@@ -189,38 +189,13 @@ def reconstruct(cfg: DiligentReconstructConfig, root: str | Path, name: str, out
 
     t0 = time.perf_counter()
     device = resolve_device(cfg.device)
-    images = [torch.from_numpy(np.load(fdir / f"{v:02d}.npy")).permute(2, 0, 1).contiguous().to(device) for v in range(V)]
-    tmasks = [torch.from_numpy(read_image(mdir / f"{v:02d}.png") > 127).to(device) for v in range(V)]
+    images, tmasks = load_feature_maps(rec, V, device)
     cams = [v.cam_from_object for v in obj.views]
     pm = cfg.patchmatch
     if pm.depth_min is None:
         lo, hi = depth_range(obj, masks)
         pm = dataclasses.replace(pm, depth_min=lo, depth_max=hi)
-    sources = {v: select_source_views(cams, v, pm.num_source_views, pm.min_triangulation_angle) for v in range(V)}
-    photo_dir, geo_dir = rec / "mvs" / "photometric", rec / "mvs"
-
-    def done(d: Path, v: int) -> bool:
-        return not overwrite and (d / "depth" / f"{v:02d}.npy").exists() and (d / "normal" / f"{v:02d}.npy").exists()
-
-    bar = tqdm(total=2 * V if pm.geom_consistency else V, desc="patchmatch", unit="pass", disable=not progress)
-    for v in range(V):
-        if not done(photo_dir, v):
-            r = run_patchmatch(images, obj.K, cams, v, sources[v], pm, tmasks,
-                               apply_filter=pm.filter and not pm.geom_consistency)
-            write_maps(photo_dir, f"{v:02d}", r.depth, r.normal, r.cost, colmap=False, previews=False)
-        bar.update(1)
-    final_dir = photo_dir
-    if pm.geom_consistency:
-        photo = [read_maps(photo_dir, f"{v:02d}") for v in range(V)]
-        depths = [torch.from_numpy(d).to(device) for d, _ in photo]
-        for v in range(V):
-            if not done(geo_dir, v):
-                init = (depths[v], torch.from_numpy(photo[v][1]).to(device))
-                r = run_patchmatch(images, obj.K, cams, v, sources[v], pm, tmasks, init=init, source_depths=depths)
-                write_maps(geo_dir, f"{v:02d}", r.depth, r.normal, r.cost)
-            bar.update(1)
-        final_dir = geo_dir
-    bar.close()
+    final_dir = patchmatch_views(images, tmasks, obj.K, cams, pm, rec, overwrite, progress)
     timings["patchmatch_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
