@@ -310,8 +310,7 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, progress: bool = Tr
     """The whole demo into ``out``; returns the path of ``report.md``. Reruns resume finished work;
     ``overwrite`` recomputes everything."""
     cfg = cfg or DemoConfig()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out)  # created by the capture (nothing is written if the configuration is bad)
     t0 = time.perf_counter()
     capture_dir = simulate_capture(cfg, out / "capture", progress, overwrite)
     t_sim = time.perf_counter() - t0
