@@ -45,25 +45,40 @@ def led_blocks(rig: Rig, per_side: int = 8) -> tuple[np.ndarray, np.ndarray, np.
     return pos, nrm, inten, fblk
 
 
+def _block_geometry(rig: Rig, x: np.ndarray, blocks) -> tuple[np.ndarray, np.ndarray]:
+    """Unit directions ``(p, B, 3)`` from points ``x (p, 3)`` to the LED blocks and the blocks'
+    irradiance weights ``E Psi / r^2`` ``(p, B)`` (without the horizon test)."""
+    pos, nrm, e, _ = blocks
+    d = pos[None] - x[:, None]
+    r2 = np.sum(d * d, axis=2)
+    w = d / np.sqrt(r2)[..., None]
+    return w, e * rig.leds.profile(np.maximum(0.0, -np.einsum("pbk,bk->pb", w, nrm))) / r2
+
+
+def _face_vectors(w: np.ndarray, weight: np.ndarray, onehot: np.ndarray, normals: np.ndarray | None) -> np.ndarray:
+    """``(p, 6, 3)`` from :func:`_block_geometry`; with ``normals`` only blocks above the horizon count."""
+    if normals is not None:
+        weight = weight * (np.einsum("pbk,pk->pb", w, normals) > 0)
+    # sum over each face's blocks as one matrix product (a three-operand einsum loops naively)
+    return np.swapaxes((weight[:, :, None] * w).transpose(0, 2, 1) @ onehot, 1, 2)
+
+
+def _onehot(blocks) -> np.ndarray:
+    return (blocks[3][:, None] == np.arange(len(FACES))[None]).astype(np.float64)   # (B, 6)
+
+
 def face_light_vectors(rig: Rig, points_world: np.ndarray, normals: np.ndarray | None = None,
                        blocks=None, chunk: int = 2048) -> np.ndarray:
     """``(P, 6, 3)`` lighting vectors ``L_f`` of the six faces at world points ``(P, 3)``.
 
     With ``normals``, only LEDs above each point's horizon count (``L_f(n)``).
     """
-    pos, nrm, e, face = blocks if blocks is not None else led_blocks(rig)
-    onehot = (face[:, None] == np.arange(len(FACES))[None]).astype(np.float64)   # (B, 6)
+    blocks = blocks if blocks is not None else led_blocks(rig)
+    onehot = _onehot(blocks)
     out = np.zeros((len(points_world), len(FACES), 3))
     for s in range(0, len(points_world), chunk):
-        x = points_world[s:s + chunk]
-        d = pos[None] - x[:, None]                                # (p, B, 3)
-        r2 = np.sum(d * d, axis=2)
-        w = d / np.sqrt(r2)[..., None]
-        weight = e * rig.leds.profile(np.maximum(0.0, -np.einsum("pbk,bk->pb", w, nrm))) / r2
-        if normals is not None:
-            weight = weight * (np.einsum("pbk,pk->pb", w, normals[s:s + chunk]) > 0)
-        # sum over each face's blocks as one matrix product (a three-operand einsum loops naively)
-        out[s:s + chunk] = np.swapaxes((weight[:, :, None] * w).transpose(0, 2, 1) @ onehot, 1, 2)
+        w, weight = _block_geometry(rig, points_world[s:s + chunk], blocks)
+        out[s:s + chunk] = _face_vectors(w, weight, onehot, None if normals is None else normals[s:s + chunk])
     return out
 
 
@@ -74,7 +89,7 @@ def _least_squares(L: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def solve_albedo_normal(rig: Rig, b: np.ndarray, points_world: np.ndarray, iterations: int = 4,
-                        blocks=None) -> tuple[np.ndarray, np.ndarray]:
+                        blocks=None, chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel photometric stereo.
 
     Args:
@@ -85,13 +100,19 @@ def solve_albedo_normal(rig: Rig, b: np.ndarray, points_world: np.ndarray, itera
         diffuse albedo ``(P, C)`` and unit normals ``(P, 3)`` (world frame).
     """
     blocks = blocks if blocks is not None else led_blocks(rig)
+    onehot = _onehot(blocks)
     grey = b.mean(axis=2)
-    L = face_light_vectors(rig, points_world, None, blocks)
-    n = None
-    for _ in range(iterations):
-        g = _least_squares(L, grey)
-        n = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-30)
-        L = face_light_vectors(rig, points_world, n, blocks)
+    n = np.zeros((len(b), 3))
+    L = np.zeros((len(b), len(FACES), 3))
+    for s in range(0, len(b), chunk):  # per chunk, so that the block geometry is computed once
+        sl = slice(s, s + chunk)
+        w, weight = _block_geometry(rig, points_world[sl], blocks)
+        Lc, nc = _face_vectors(w, weight, onehot, None), None
+        for _ in range(iterations):
+            g = _least_squares(Lc, grey[sl])
+            nc = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-30)
+            Lc = _face_vectors(w, weight, onehot, nc)
+        n[sl], L[sl] = nc, Lc
     shade = np.einsum("pfk,pk->pf", L, n)                         # (P, 6) = pi b / rho
     rho = np.pi * np.einsum("pf,pfc->pc", shade, b) / np.maximum(np.sum(shade * shade, axis=1), 1e-30)[:, None]
     return np.maximum(rho, 0.0), n

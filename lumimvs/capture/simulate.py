@@ -253,6 +253,7 @@ def render_view(scene: Scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg:
 
     photos = np.zeros((len(pix), 3, n_ph), np.float32)
     if len(s_pix):
+        sample_ph = np.empty((len(s_pix), 3 * n_ph), np.float32)
         normals, uv = scene.surface_at(s_pt, s_tri)
         mat = scene.material.evaluate(s_pt, normals, uv)
         if cfg.shadows:
@@ -263,17 +264,16 @@ def render_view(scene: Scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg:
             sl = slice(s, s + cfg.chunk)
             pts = SurfacePoints(s_pt[sl], normals[sl], mat.tangent[sl], mat.rho_d[sl], mat.rho_s[sl],
                                 mat.alpha_x[sl], mat.alpha_y[sl])
-            vis = None
-            if cfg.shadows:  # np.take keeps the result C-contiguous for the kernel (fancy indexing would not)
-                vis = np.take(shadow_visibility(scene, s_pt[sl], geo_n[sl], targets), cell, axis=1)
-            ds = render_diffuse_specular(pts, rig, theta, visibility=vis)      # (n, 2, L)
+            vis = shadow_visibility(scene, s_pt[sl], geo_n[sl], targets) if cfg.shadows else None  # (n, cells)
+            ds = render_diffuse_specular(pts, rig, theta, visibility=vis,
+                                         visibility_cells=cell if cfg.shadows else None)      # (n, 2, L)
             prod = (ds.reshape(-1, rig.n_leds) @ W_photos).reshape(len(pts), 2, n_ph)
             kd = (mat.rho_d[sl] / np.pi).astype(np.float32)                  # (n, 3)
             ph = kd[:, :, None] * prod[:, None, 0] + prod[:, None, 1]         # (n, 3, n_ph)
-            ph = ph.reshape(len(pts), -1) * s_w[sl, None].astype(np.float32)
-            flat = photos.reshape(len(pix), -1)
-            for j in range(flat.shape[1]):  # bincount: an unbuffered scatter-add, much faster than np.add.at
-                flat[:, j] += np.bincount(s_pix[sl], weights=ph[:, j], minlength=len(pix)).astype(np.float32)
+            sample_ph[sl] = ph.reshape(len(pts), -1) * s_w[sl, None].astype(np.float32)
+        flat = photos.reshape(len(pix), -1)
+        for j in range(flat.shape[1]):  # bincount: an unbuffered scatter-add, much faster than np.add.at
+            flat[:, j] = np.bincount(s_pix, weights=sample_ph[:, j], minlength=len(pix))
     return ViewRender(photos.reshape(gh, gw, 3, n_ph), mask, depth.reshape(gh, gw), normal.reshape(gh, gw, 3),
                       len(s_pix))
 

@@ -89,7 +89,7 @@ def _ref_window(ref, cy, cx, offy, offx, spatial, color_norm, qxs, qys, qxf, qyf
 @nb.njit(cache=True, fastmath=_FM)
 def _hyp_sources(ref, srcp, S, H, W, C, src_mask, has_mask, src_depth, geometric, K, Kinv, R, t, centers,
                  cy, cx, d, n0, n1, n2, nin, qxs, qys, qxf, qyf, ws, wrc, mr, var_r, cos_min_tri, min_variance,
-                 cost_s, cos_s, fb_s, tb, tw):
+                 mean_norm, cost_s, cos_s, fb_s, tb, tw):
     """Per-source photometric cost, cos triangulation angle and forward-backward error of one
     hypothesis (depth ``d``, normal ``(n0, n1, n2)``) at pixel ``(cy, cx)``. ``srcp``: the sources
     flattened from ``(S, H + 2, W + 2, C)`` with a zero border of one pixel."""
@@ -253,12 +253,15 @@ def _hyp_sources(ref, srcp, S, H, W, C, src_mask, has_mask, src_depth, geometric
             cost_s[s] = MAX_COST
             continue
         ncc = cov / math.sqrt(max(var_r * var_s, 1e-30))
-        cost_s[s] = min(max(1.0 - ncc, 0.0), MAX_COST)
+        c = 1.0 - ncc
+        if mean_norm > 0.0:  # msq = |m_src - m_ref|^2 of the weighted window means
+            c += 1.0 - math.exp(-msq * mean_norm)
+        cost_s[s] = min(max(c, 0.0), MAX_COST)
 
 
 @nb.njit(parallel=True, cache=True, fastmath=_FM)
 def multiview_costs(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric, K, Kinv, R, t, centers, offy, offx,
-                    spatial, color_norm, y, x, depth, normal, active, cos_min_tri, min_variance, top_k,
+                    spatial, color_norm, y, x, depth, normal, active, cos_min_tri, min_variance, mean_norm, top_k,
                     regularizer, geom_max_cost, out):
     """``out (M, P)``: multi-view cost of hypothesis ``m`` (``depth (M, P)``, ``normal (M, P, 3)``) at
     pixel ``(y[p], x[p])``; where ``active[m, p]`` is false the entry is left untouched."""
@@ -286,7 +289,7 @@ def multiview_costs(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric
                 continue
             _hyp_sources(ref, srcp, S, H, W, C, src_mask, has_mask, src_depth, geometric, K, Kinv, R, t, centers,
                          cy, cx, depth[m, p], normal[m, p, 0], normal[m, p, 1], normal[m, p, 2], nin, qxs, qys, qxf, qyf,
-                         ws, wrc, mr, var_r, cos_min_tri, min_variance, cost_s, cos_s, fb_s, tb, tw)
+                         ws, wrc, mr, var_r, cos_min_tri, min_variance, mean_norm, cost_s, cos_s, fb_s, tb, tw)
             if geometric:
                 for s in range(S):
                     cost_s[s] += regularizer * min(fb_s[s], geom_max_cost)
@@ -306,7 +309,7 @@ def multiview_costs(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric
 
 @nb.njit(parallel=True, cache=True, fastmath=_FM)
 def source_details(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric, K, Kinv, R, t, centers, offy, offx,
-                   spatial, color_norm, y, x, depth, normal, cos_min_tri, min_variance, costs, cos_tri, fb):
+                   spatial, color_norm, y, x, depth, normal, cos_min_tri, min_variance, mean_norm, costs, cos_tri, fb):
     """Per-source photometric cost, cos triangulation angle and forward-backward error ``(S, P)`` of
     one hypothesis per pixel (``depth (P,)``, ``normal (P, 3)``)."""
     C = ref.shape[2]
@@ -329,7 +332,7 @@ def source_details(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric,
         nin, var_r = _ref_window(ref, cy, cx, offy, offx, spatial, color_norm, qxs, qys, qxf, qyf, ws, wrc, mr)
         _hyp_sources(ref, srcp, S, H, W, C, src_mask, has_mask, src_depth, geometric, K, Kinv, R, t, centers,
                      cy, cx, depth[p], normal[p, 0], normal[p, 1], normal[p, 2], nin, qxs, qys, qxf, qyf,
-                     ws, wrc, mr, var_r, cos_min_tri, min_variance, cost_s, cos_s, fb_s, tb, tw)
+                     ws, wrc, mr, var_r, cos_min_tri, min_variance, mean_norm, cost_s, cos_s, fb_s, tb, tw)
         for s in range(S):
             costs[s, p] = cost_s[s]
             cos_tri[s, p] = cos_s[s]
@@ -373,6 +376,7 @@ class KernelInputs:
         self.cos_min_tri = float(ctx.cos_min_tri)
         cfg = ctx.cfg
         self.min_variance = float(cfg.min_variance)
+        self.mean_norm = float(ctx.mean_norm)
         self.top_k = int(cfg.top_k_views)
         self.regularizer = float(cfg.geom_consistency_regularizer)
         self.geom_max_cost = float(cfg.geom_consistency_max_cost)
@@ -413,7 +417,7 @@ def hypothesis_costs(ki: KernelInputs, y, x, depth, normal, active=None):
     act = np.ones((M, P), np.bool_) if active is None else np.ascontiguousarray(active.numpy().astype(np.bool_))
     out = np.full((M, P), np.inf)
     if P:
-        multiview_costs(*ki.common(), yy, xx, d, n, act, ki.cos_min_tri, ki.min_variance, ki.top_k,
+        multiview_costs(*ki.common(), yy, xx, d, n, act, ki.cos_min_tri, ki.min_variance, ki.mean_norm, ki.top_k,
                         ki.regularizer, ki.geom_max_cost, out)
     res = torch.from_numpy(out).to(depth.dtype)
     return res[0] if single else res
@@ -431,5 +435,5 @@ def source_costs_details(ki: KernelInputs, y, x, depth, normal):
     n = np.ascontiguousarray(normal.numpy().astype(np.float64)).reshape(P, 3)
     costs, cos_tri, fb = (np.empty((S, P)) for _ in range(3))
     if P:
-        source_details(*ki.common(), yy, xx, d, n, ki.cos_min_tri, ki.min_variance, costs, cos_tri, fb)
+        source_details(*ki.common(), yy, xx, d, n, ki.cos_min_tri, ki.min_variance, ki.mean_norm, costs, cos_tri, fb)
     return tuple(torch.from_numpy(a).to(depth.dtype) for a in (costs, cos_tri, fb))

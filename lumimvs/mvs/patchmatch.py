@@ -108,6 +108,12 @@ class PatchMatchConfig:
     """Spatial sigma of the bilateral weights in pixels; <= 0 means ``window_radius`` (COLMAP -1)."""
     sigma_color: float = 0.2
     """Colour sigma of the bilateral weights, in image units (COLMAP 0.2 for grey values in [0, 1])."""
+    mean_sigma: float = 0.0
+    """Image units; > 0 adds ``1 - exp(-|m_src - m_ref|^2 / (2 C mean_sigma^2))`` to each source's
+    ``1 - NCC``, ``m`` the bilateral-weighted window means (C channels). NCC is blind to a window's
+    mean, so on the smooth feature fields of a textureless object a window shifted along the
+    feature gradient still scores NCC ~ 1; view-invariant features make the means themselves
+    evidence. 0: NCC only (COLMAP) (lumimvs)."""
     num_samples: int = 15
     """COLMAP's Monte-Carlo view-selection samples; unused (top-k rule instead), kept for compatibility."""
     ncc_sigma: float = 0.6
@@ -158,6 +164,8 @@ class PatchMatchConfig:
     "auto" (numba for CPU tensors, torch elsewhere). The two agree up to float rounding (lumimvs)."""
 
     def __post_init__(self):
+        if self.mean_sigma < 0:
+            raise LumimvsError("PatchMatchConfig: mean_sigma must be >= 0 (0: off)")
         if self.window_radius < 0 or self.window_step < 1:
             raise LumimvsError("PatchMatchConfig: window_radius must be >= 0 and window_step >= 1")
         if any(d < 1 or d % 2 == 0 for d in self.propagation_distances):
@@ -286,6 +294,7 @@ class _Context:
         d2 = (self.offy.to(self.dtype) ** 2 + self.offx.to(self.dtype) ** 2)
         self.spatial_term = -d2 / (2 * ss * ss)
         self.color_norm = 1.0 / (2 * config.sigma_color ** 2)
+        self.mean_norm = 1.0 / (2 * self.C * config.mean_sigma ** 2) if config.mean_sigma > 0 else 0.0
         if config.depth_min is not None:
             self.dmin, self.dmax = float(config.depth_min), float(config.depth_max)
         else:
@@ -405,7 +414,10 @@ def source_costs(ctx: _Context, y: torch.Tensor, x: torch.Tensor, depth: torch.T
     cov = mc[..., 1].sum(0).T
     okv = (var_r[None] >= cfg.min_variance) & (var_s >= cfg.min_variance)
     ncc = cov / torch.sqrt((var_r[None] * var_s).clamp_min(1e-30))
-    costs = torch.where(valid & okv, (1 - ncc).clamp(0, MAX_COST), torch.full_like(ncc, MAX_COST))
+    c = 1 - ncc
+    if ctx.mean_norm > 0:
+        c = c + 1 - torch.exp(-(ms * ms).sum(0).T * ctx.mean_norm)
+    costs = torch.where(valid & okv, c.clamp(0, MAX_COST), torch.full_like(ncc, MAX_COST))
     if not with_details:
         return costs
     if ctx.src_depths is not None:

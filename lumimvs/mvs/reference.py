@@ -45,7 +45,7 @@ def ray(K: np.ndarray, x: float, y: float) -> np.ndarray:
 
 def reference_ncc_cost(ref: np.ndarray, src: np.ndarray, K: np.ndarray, src_from_ref: np.ndarray, y: int, x: int,
                        depth: float, normal: np.ndarray, config: PatchMatchConfig) -> tuple[float, bool]:
-    """``(1 - NCC clamped to [0, 2], variance ok)`` of one hypothesis at pixel ``(y, x)`` for one source.
+    """``(1 - NCC [+ the mean term of PatchMatchConfig.mean_sigma] clamped to [0, 2], variance ok)`` of one hypothesis at pixel ``(y, x)`` for one source.
 
     The window is sampled through the plane (``normal . X = normal . (depth * ray)``) only; the
     validity tests of the centre projection are in :func:`reference_source_cost`.
@@ -80,18 +80,22 @@ def reference_ncc_cost(ref: np.ndarray, src: np.ndarray, K: np.ndarray, src_from
         svals.append(s)
     wsum = sum(weights)
     weights = [w / wsum for w in weights]
-    num, var_r, var_s = 0.0, 0.0, 0.0
+    num, var_r, var_s, dmean2 = 0.0, 0.0, 0.0, 0.0
     for c in range(C):
         mr = sum(w * r[c] for w, r in zip(weights, rvals))
         ms = sum(w * s[c] for w, s in zip(weights, svals))
         num += sum(w * (r[c] - mr) * (s[c] - ms) for w, r, s in zip(weights, rvals, svals))
         var_r += sum(w * (r[c] - mr) ** 2 for w, r in zip(weights, rvals))
         var_s += sum(w * (s[c] - ms) ** 2 for w, s in zip(weights, svals))
+        dmean2 += (ms - mr) ** 2
     ok = var_r >= config.min_variance and var_s >= config.min_variance
     if not ok:
         return MAX_COST, False
     ncc = num / math.sqrt(var_r * var_s)
-    return min(max(1 - ncc, 0.0), MAX_COST), True
+    cost = 1 - ncc
+    if config.mean_sigma > 0:
+        cost += 1 - math.exp(-dmean2 / (2 * C * config.mean_sigma ** 2))
+    return min(max(cost, 0.0), MAX_COST), True
 
 
 def reference_source_cost(ref, src, K, src_from_ref, y, x, depth, normal, config: PatchMatchConfig,

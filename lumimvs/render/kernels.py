@@ -56,9 +56,10 @@ def _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, ia
 
 @nb.njit(parallel=True, fastmath=_FASTMATH, cache=True)
 def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, cam, lx, ly, lz, lnx, lny, lnz, le, psi_mode, exponent,
-                     table, vis, split, out):
+                     table, vis, vis_cell, split, out):
     """``out (P, C, L)`` = lumitexels of world-frame points; ``psi_mode`` one of ``PSI_*``;
-    ``vis`` a ``(P, L)`` visibility factor, or ``(0, 0)`` for none.
+    ``vis`` a ``(P, L)`` visibility factor, or ``(0, 0)`` for none; with ``vis_cell`` (``(L,)``
+    int64, else ``(0,)``) ``vis`` is ``(P, n_cells)`` and LED ``l`` reads column ``vis_cell[l]``.
 
     With ``split``, ``out (P, 2, L)`` receives the diffuse part per unit ``rho_d / pi`` and the
     specular part separately (``c = rho_d / pi * out[:, 0] + out[:, 1]``), so a caller that only
@@ -110,7 +111,7 @@ def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, cam, lx, ly, lz, lnx
                 spe[l] = g * sp
         if split:
             for l in range(n_led):
-                w = one if vis.shape[0] == 0 else vis[p, l]
+                w = one if vis.shape[0] == 0 else vis[p, l if vis_cell.shape[0] == 0 else vis_cell[l]]
                 out[p, 0, l] = dif[l] * w
                 out[p, 1, l] = spe[l] * w
             continue
@@ -121,4 +122,4 @@ def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, cam, lx, ly, lz, lnx
                     out[p, c, l] = kd * dif[l] + spe[l]
             else:
                 for l in range(n_led):
-                    out[p, c, l] = (kd * dif[l] + spe[l]) * vis[p, l]
+                    out[p, c, l] = (kd * dif[l] + spe[l]) * vis[p, l if vis_cell.shape[0] == 0 else vis_cell[l]]

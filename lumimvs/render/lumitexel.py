@@ -73,16 +73,18 @@ def render_lumitexels(points: SurfacePoints, rig: Rig, theta, *, backend: str = 
     return res[:, 0] if grey else res
 
 
-def render_diffuse_specular(points: SurfacePoints, rig: Rig, theta, visibility=None) -> np.ndarray:
+def render_diffuse_specular(points: SurfacePoints, rig: Rig, theta, visibility=None, visibility_cells=None) -> np.ndarray:
     """``(P, 2, L)`` float32: per LED the diffuse response per unit ``rho_d / pi`` and the specular
     response, so that the lumitexel of channel c is ``rho_d[:, c] / pi * out[:, 0] + out[:, 1]``.
 
     For the simulator: photos of RGB points need two pattern products per point instead of three.
+    ``visibility_cells`` (``(L,)`` ints): ``visibility`` is ``(P, n_cells)``, one value per LED cell
+    (the simulator's shadow rays), read by each LED through its cell index.
     """
-    return _render_numba(points, rig, theta, visibility, None, split=True)
+    return _render_numba(points, rig, theta, visibility, None, split=True, visibility_cells=visibility_cells)
 
 
-def _render_numba(points, rig, theta, visibility, out, split=False):
+def _render_numba(points, rig, theta, visibility, out, split=False, visibility_cells=None):
     soa, mode, exponent, table = _rig_cache.get(rig)
     world = points.rotated(theta)
     rho_d = _f32(points.rho_d_channels)
@@ -91,17 +93,23 @@ def _render_numba(points, rig, theta, visibility, out, split=False):
         out = np.empty(shape, dtype=np.float32)
     elif out.shape != shape or out.dtype != np.float32 or not out.flags.c_contiguous:
         raise ValueError(f"out must be a C-contiguous float32 array of shape {shape}")
+    cells = np.zeros(0, np.int64)
+    if visibility_cells is not None:
+        cells = np.ascontiguousarray(visibility_cells, dtype=np.int64)
+        if cells.shape != (rig.n_leds,) or visibility is None:
+            raise ValueError(f"visibility_cells must have shape {(rig.n_leds,)} and come with a visibility")
     if visibility is None:
         vis = np.zeros((0, 0), np.float32)
     else:
         vis = np.ascontiguousarray(visibility, dtype=np.float32)
-        if vis.shape != (len(points), rig.n_leds):
-            raise ValueError(f"visibility must have shape {(len(points), rig.n_leds)}, got {vis.shape}")
+        n_vis = rig.n_leds if visibility_cells is None else int(cells.max()) + 1
+        if vis.shape[0] != len(points) or vis.shape[1] < n_vis or (visibility_cells is None and vis.shape[1] != n_vis):
+            raise ValueError(f"visibility must have shape {(len(points), n_vis)}, got {vis.shape}")
     if len(points):
         lumitexel_kernel(
             _f32(world.position), _f32(world.normal), _f32(world.tangent), rho_d, _f32(points.rho_s),
             _f32(points.alpha_x), _f32(points.alpha_y), _f32(rig.camera.center),
-            soa["px"], soa["py"], soa["pz"], soa["nx"], soa["ny"], soa["nz"], soa["e"], mode, exponent, table, vis, split, out)
+            soa["px"], soa["py"], soa["pz"], soa["nx"], soa["ny"], soa["nz"], soa["e"], mode, exponent, table, vis, cells, split, out)
     return out
 
 

@@ -39,10 +39,11 @@ def _hypotheses(rng, W, H, n, dtype):
     return (torch.from_numpy(y), torch.from_numpy(x), torch.from_numpy(d).to(dtype), torch.from_numpy(nn).to(dtype))
 
 
-@pytest.mark.parametrize("C,dtype,tol", [(4, torch.float32, 1e-5), (3, torch.float32, 1e-5), (4, torch.float64, 1e-9),
-                                         (1, torch.float64, 1e-9)])
-def test_numba_source_costs_equal_torch_and_reference(rng, plane_rig, C, dtype, tol):
-    cfg = PatchMatchConfig(window_radius=3, depth_min=300, depth_max=700)
+@pytest.mark.parametrize("C,dtype,tol,mean_sigma", [(4, torch.float32, 1e-5, 0.0), (3, torch.float32, 1e-5, 0.0),
+                                                    (4, torch.float64, 1e-9, 0.0), (1, torch.float64, 1e-9, 0.0),
+                                                    (4, torch.float64, 1e-9, 0.2), (3, torch.float32, 1e-5, 0.2)])
+def test_numba_source_costs_equal_torch_and_reference(rng, plane_rig, C, dtype, tol, mean_sigma):
+    cfg = PatchMatchConfig(window_radius=3, depth_min=300, depth_max=700, mean_sigma=mean_sigma)
     K, W, H, images, masks, depths, ctx, rels = _scene(rng, plane_rig, C, dtype, cfg)
     y, x, d, nn = _hypotheses(rng, W, H, 60, dtype)
     c_t, ct_t, fb_t = pm.source_costs(ctx, y, x, d, nn, with_details=True)
@@ -56,6 +57,11 @@ def test_numba_source_costs_equal_torch_and_reference(rng, plane_rig, C, dtype, 
     # invalid projections, masks and missing source depths all occur, and so do valid costs
     assert (c_n == pm.MAX_COST).float().mean() > 0.1 and (c_n < 1.5).float().mean() > 0.3
     assert torch.isinf(fb_n).any() and fin.any()
+    if mean_sigma > 0:  # the mean term is there: the costs exceed NCC's where the windows' means differ
+        plain = kn.source_costs_details(pm._Context(images, K, plane_rig[1], 0, [1, 2, 3, 4], PatchMatchConfig(
+            window_radius=3, depth_min=300, depth_max=700), masks=masks, source_depths=depths).kernel_inputs, y, x, d, nn)[0]
+        vis = c_n < pm.MAX_COST
+        assert (c_n[vis] >= plain[vis] - tol).all() and (c_n[vis] - plain[vis]).mean() > 0.05
     ref = images[0].double().numpy()
     for q in range(60):
         for s in range(4):

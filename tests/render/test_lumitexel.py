@@ -152,3 +152,21 @@ def test_diffuse_specular_split(rng):
     rgb = render_lumitexels(pts, rig, 0.9, visibility=vis)
     rebuilt = pts.rho_d[:, :, None] / np.pi * ds[:, None, 0] + ds[:, None, 1]
     np.testing.assert_allclose(rebuilt, rgb, rtol=1e-5, atol=1e-7 * np.abs(rgb).max())
+
+
+def test_per_cell_visibility_equals_per_led(rng):
+    """A ``(P, n_cells)`` visibility read through each LED's cell index = the expanded ``(P, L)`` one."""
+    from lumimvs.render.lumitexel import render_diffuse_specular
+
+    rig = get_preset("lightstage-lite")
+    pts = random_points(rng, 10, channels=3)
+    cells = rng.integers(0, 7, rig.n_leds)
+    vis = (rng.uniform(size=(10, 7)) > 0.4).astype(np.float32)
+    per_cell = render_diffuse_specular(pts, rig, 0.4, visibility=vis, visibility_cells=cells)
+    per_led = render_diffuse_specular(pts, rig, 0.4, visibility=np.take(vis, cells, axis=1))
+    np.testing.assert_array_equal(per_cell, per_led)
+    shadowed = np.take(vis, cells, axis=1) == 0  # (P, L)
+    assert shadowed.any() and np.all(per_cell.transpose(1, 0, 2)[:, shadowed] == 0)
+    assert np.abs(per_cell).max() > 0
+    with pytest.raises(ValueError, match="visibility_cells"):
+        render_diffuse_specular(pts, rig, 0.4, visibility_cells=cells)
