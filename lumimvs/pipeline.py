@@ -13,6 +13,7 @@ a killed reconstruction resumes where it stopped (per view for PatchMatch)::
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from lumimvs.capture.format import load_capture
 from lumimvs.errors import LumimvsError
 from lumimvs.features.transform import FeatureConfig, resolve_device
 from lumimvs.features.transform import run as run_features
-from lumimvs.io.files import write_json_atomic
+from lumimvs.io.files import check_same_settings, write_json_atomic
 from lumimvs.io.images import read_image
 from lumimvs.io.ply import write_points_ply
 from lumimvs.mvs.fusion import FusionConfig, fuse
@@ -47,6 +48,19 @@ class ReconstructConfig:
     def to_dict(self) -> dict:
         return {"features": self.features.to_dict(), "patchmatch": dataclasses.asdict(self.patchmatch),
                 "fusion": dataclasses.asdict(self.fusion)}
+
+
+LEARNED_FEATURES_MEAN_SIGMA = 0.12
+"""``PatchMatchConfig.mean_sigma`` for learned features (measured on the glossy-blob capture, see there)."""
+
+
+def resolve_patchmatch(pm: PatchMatchConfig, method: str) -> PatchMatchConfig:
+    """``pm`` with ``mean_sigma=None`` resolved for the feature ``method``: the window-mean term for
+    learned features (the same in every view by construction), NCC only for photos (fullon,
+    albedo-normal), whose values change with the view."""
+    if pm.mean_sigma is not None:
+        return pm
+    return dataclasses.replace(pm, mean_sigma=LEARNED_FEATURES_MEAN_SIGMA if method == "features" else 0.0)
 
 
 def cams_from_object(capture) -> list[np.ndarray]:
@@ -89,6 +103,11 @@ def patchmatch_views(images, masks, K, cams, pm: PatchMatchConfig, rec: Path, ov
     def done(d: Path, v: int) -> bool:
         return not overwrite and (d / "depth" / f"{v:02d}.npy").exists() and (d / "normal" / f"{v:02d}.npy").exists()
 
+    settings = rec / "mvs" / "patchmatch.json"
+    if settings.exists() and not overwrite:
+        check_same_settings(settings, json.loads(settings.read_text()), pm.to_dict(), ("backend", "chunk_size"))
+    else:
+        write_json_atomic(settings, pm.to_dict())
     bar = tqdm(total=2 * V if pm.geom_consistency else V, desc="patchmatch", unit="pass", disable=not progress)
     for v in range(V):
         if not done(photo_dir, v):
@@ -125,6 +144,7 @@ def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, ov
     if capture.rig.camera.has_distortion:
         raise LumimvsError("PatchMatch needs undistorted photos; this rig's camera has distortion (undistort first)")
     cams = cams_from_object(capture)
+    cfg = dataclasses.replace(cfg, patchmatch=resolve_patchmatch(cfg.patchmatch, cfg.features.method))
     final_dir = patchmatch_views(images, masks, K, cams, cfg.patchmatch, rec, overwrite, progress)
     maps = [read_maps(final_dir, f"{v:02d}") for v in range(V)]
     pts = fuse([d for d, _ in maps], [n for _, n in maps], K, cams, _colour_images(capture, rec), cfg.fusion)

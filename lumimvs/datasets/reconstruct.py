@@ -192,6 +192,8 @@ def reconstruct(cfg: DiligentReconstructConfig, root: str | Path, name: str, out
     images, tmasks = load_feature_maps(rec, V, device)
     cams = [v.cam_from_object for v in obj.views]
     pm = cfg.patchmatch
+    if pm.mean_sigma is None:  # the window-mean term is not measured on DiLiGenT-MV: NCC only
+        pm = dataclasses.replace(pm, mean_sigma=0.0)
     if pm.depth_min is None:
         lo, hi = depth_range(obj, masks)
         pm = dataclasses.replace(pm, depth_min=lo, depth_max=hi)

@@ -18,7 +18,9 @@ Output folder::
 
 from __future__ import annotations
 
+
 import dataclasses
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,7 +31,7 @@ from tqdm import tqdm
 from lumimvs.capture.format import Capture, load_capture
 from lumimvs.errors import LumimvsError
 from lumimvs.features.pca import PCA, fit_pca
-from lumimvs.io.files import atomic_path, write_json_atomic
+from lumimvs.io.files import atomic_path, check_same_settings, write_json_atomic
 from lumimvs.io.images import write_png
 
 METHODS = ("features", "fullon", "albedo-normal")
@@ -131,8 +133,9 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
     out = Path(out_dir)
     fdir, mdir = out / "features", out / "masks"
     done = fdir / "config.json"
-    if done.exists() and not overwrite:
-        return fdir  # finished earlier (config.json is written last)
+    if done.exists() and not overwrite:  # finished earlier (config.json is written last)
+        check_same_settings(done, json.loads(done.read_text()).get("config", {}), cfg.to_dict(), ("device", "batch"))
+        return fdir
     fdir.mkdir(parents=True, exist_ok=True)
     mdir.mkdir(parents=True, exist_ok=True)
     V = capture.num_views

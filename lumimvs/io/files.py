@@ -80,3 +80,15 @@ def read_json_document(path: str | Path, fmt: str, version: int, missing_hint: s
     if doc.get("version") != version:
         raise FormatError(path, "version", f"unsupported version {doc.get('version')!r} (this lumimvs reads {version})")
     return doc
+
+
+def check_same_settings(path: str | Path, old: dict, new: dict, ignore: tuple[str, ...] = ()) -> None:
+    """Refuse to resume work that ``path`` records as done with other settings: ``old`` (as read
+    from JSON) against ``new`` (compared through JSON, so tuples equal lists); keys in ``ignore``
+    do not change the results."""
+    new = json.loads(json.dumps(new))
+    diff = sorted(k for k in set(old) | set(new) if k not in ignore and old.get(k) != new.get(k))
+    if diff:
+        changes = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff)
+        raise LumimvsError(f"{path}: made with other settings ({changes}); pass --overwrite to redo it "
+                           "or choose another output folder")

@@ -54,6 +54,7 @@ def _ref_window(ref, cy, cx, offy, offx, spatial, color_norm, qxs, qys, qxf, qyf
     N = offy.shape[0]
     nin = 0
     wsum = 0.0
+    lmax = 0.0
     for n in range(N):
         qy = cy + offy[n]
         qx = cx + offx[n]
@@ -63,14 +64,19 @@ def _ref_window(ref, cy, cx, offy, offx, spatial, color_norm, qxs, qys, qxf, qyf
         for c in range(C):
             dc = float(ref[qy, qx, c]) - float(ref[cy, cx, c])
             d2 += dc * dc
-        w = math.exp(spatial[n] - d2 / C * color_norm)
+        lw = spatial[n] - d2 / C * color_norm
         qxs[nin] = qx
         qys[nin] = qy
         qxf[nin] = qx
         qyf[nin] = qy
-        ws[nin] = w
-        wsum += w
+        ws[nin] = lw
+        lmax = lw if nin == 0 or lw > lmax else lmax
         nin += 1
+    # weights relative to the largest: the same normalised weights, and no 0 / 0 where every
+    # window pixel differs strongly from the centre (a window of step 2 and odd radius omits it)
+    for i in range(nin):
+        ws[i] = math.exp(ws[i] - lmax)
+        wsum += ws[i]
     for c in range(C):
         mr[c] = 0.0
     for i in range(nin):

@@ -108,16 +108,17 @@ class PatchMatchConfig:
     """Spatial sigma of the bilateral weights in pixels; <= 0 means ``window_radius`` (COLMAP -1)."""
     sigma_color: float = 0.2
     """Colour sigma of the bilateral weights, in image units (COLMAP 0.2 for grey values in [0, 1])."""
-    mean_sigma: float = 0.0
-    """Image units; > 0 adds ``1 - exp(-|m_src - m_ref|^2 / (2 C mean_sigma^2))`` to each source's
-    ``1 - NCC``, ``m`` the bilateral-weighted window means (C channels). NCC is blind to a window's
-    mean, so on the smooth feature fields of a textureless object a window shifted along the
-    feature gradient still scores NCC ~ 1; view-invariant features make the means themselves
-    evidence. 0: NCC only (COLMAP) (lumimvs)."""
-    num_samples: int = 15
-    """COLMAP's Monte-Carlo view-selection samples; unused (top-k rule instead), kept for compatibility."""
-    ncc_sigma: float = 0.6
-    """COLMAP's NCC likelihood sigma of view selection; unused, kept for compatibility."""
+    mean_sigma: float | None = None
+    """Relative to the reference image's RMS channel deviation (inside its mask); > 0 adds
+    ``1 - exp(-|m_src - m_ref|^2 / (2 C (mean_sigma * rms)^2))`` to each source's ``1 - NCC``,
+    ``m`` the bilateral-weighted window means of the C channels; 0: NCC only, as COLMAP (lumimvs).
+    NCC ignores a window's mean, so on the smooth feature fields of a textureless object a window
+    shifted along the feature gradient still scores NCC ~ 1; features made to be the same in every
+    view make the means themselves evidence -- photos under view-dependent highlights or another
+    exposure do not. ``None``: ``lumimvs reconstruct`` picks 0.12 for learned features and 0 for
+    photos (``pipeline.resolve_patchmatch``); here None means 0. The filter's ``filter_min_ncc``
+    test applies to the sum. Measured on the glossy-blob capture (512 x 375, 24 views, 6 sources),
+    learned features: accuracy / completeness at 1 mm 77.8 / 74.0 % with 0, 86.5 / 84.2 % with 0.12."""
     min_triangulation_angle: float = 1.0
     """Degrees; sources with a smaller triangulation angle at the hypothesis point get the max cost."""
     incident_angle_sigma: float = 0.9
@@ -164,7 +165,7 @@ class PatchMatchConfig:
     "auto" (numba for CPU tensors, torch elsewhere). The two agree up to float rounding (lumimvs)."""
 
     def __post_init__(self):
-        if self.mean_sigma < 0:
+        if self.mean_sigma is not None and self.mean_sigma < 0:
             raise LumimvsError("PatchMatchConfig: mean_sigma must be >= 0 (0: off)")
         if self.window_radius < 0 or self.window_step < 1:
             raise LumimvsError("PatchMatchConfig: window_radius must be >= 0 and window_step >= 1")
@@ -294,7 +295,9 @@ class _Context:
         d2 = (self.offy.to(self.dtype) ** 2 + self.offx.to(self.dtype) ** 2)
         self.spatial_term = -d2 / (2 * ss * ss)
         self.color_norm = 1.0 / (2 * config.sigma_color ** 2)
-        self.mean_norm = 1.0 / (2 * self.C * config.mean_sigma ** 2) if config.mean_sigma > 0 else 0.0
+        self.image_rms = image_rms(ref, self.ref_mask)
+        sig = (config.mean_sigma or 0.0) * self.image_rms
+        self.mean_norm = 1.0 / (2 * self.C * sig * sig) if sig > 0 else 0.0
         if config.depth_min is not None:
             self.dmin, self.dmax = float(config.depth_min), float(config.depth_max)
         else:
@@ -321,6 +324,14 @@ class _Context:
         return p @ self.Kinv.T
 
 
+def image_rms(image: torch.Tensor, mask: torch.Tensor | None = None) -> float:
+    """RMS over channels of the per-channel standard deviation of a ``(C, H, W)`` image (inside ``mask``)."""
+    x = image.reshape(image.shape[0], -1).double()
+    if mask is not None:
+        x = x[:, mask.reshape(-1)]
+    return float(x.var(dim=1, unbiased=False).mean().sqrt()) if x.shape[1] else 0.0
+
+
 def _project(K: torch.Tensor, Y: torch.Tensor):
     z = Y[..., 2]
     zs = torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
@@ -341,8 +352,9 @@ def ref_stats(ctx: _Context, y: torch.Tensor, x: torch.Tensor):
     rv = ctx.ref[:, qy.clamp(0, H - 1), qx.clamp(0, W - 1)]  # (C, Q, N)
     centre = ctx.ref[:, y, x]  # (C, Q)
     dcol2 = ((rv - centre[:, :, None]) ** 2).mean(0)
-    w = torch.exp(ctx.spatial_term[None] - dcol2 * ctx.color_norm) * inside.to(ctx.dtype)
-    w = w / w.sum(1, keepdim=True)
+    # softmax = exp(...) normalised, computed relative to the largest term (no 0 / 0 when all underflow)
+    logits = (ctx.spatial_term[None] - dcol2 * ctx.color_norm).masked_fill(~inside, float("-inf"))
+    w = torch.softmax(logits, dim=1)
     mr = (w[None] * rv).sum(-1, keepdim=True)
     rc = rv - mr
     wrc = w[None] * rc

@@ -44,11 +44,12 @@ def ray(K: np.ndarray, x: float, y: float) -> np.ndarray:
 
 
 def reference_ncc_cost(ref: np.ndarray, src: np.ndarray, K: np.ndarray, src_from_ref: np.ndarray, y: int, x: int,
-                       depth: float, normal: np.ndarray, config: PatchMatchConfig) -> tuple[float, bool]:
+                       depth: float, normal: np.ndarray, config: PatchMatchConfig, image_rms: float | None = None) -> tuple[float, bool]:
     """``(1 - NCC [+ the mean term of PatchMatchConfig.mean_sigma] clamped to [0, 2], variance ok)`` of one hypothesis at pixel ``(y, x)`` for one source.
 
     The window is sampled through the plane (``normal . X = normal . (depth * ray)``) only; the
-    validity tests of the centre projection are in :func:`reference_source_cost`.
+    validity tests of the centre projection are in :func:`reference_source_cost`. ``image_rms``: the
+    RMS channel deviation that ``config.mean_sigma`` is relative to (None: of the whole ``ref``).
     """
     ref, src, K = (np.asarray(a, np.float64) for a in (ref, src, K))
     normal = np.asarray(normal, np.float64)
@@ -65,7 +66,7 @@ def reference_ncc_cost(ref: np.ndarray, src: np.ndarray, K: np.ndarray, src_from
             continue  # window pixels outside the reference image do not count
         r = ref[:, qy, qx]
         dcol2 = sum((r[c] - ref[c, y, x]) ** 2 for c in range(C)) / C
-        w = math.exp(-(dy * dy + dx * dx) / (2 * ss * ss) - dcol2 / (2 * config.sigma_color ** 2))
+        w = -(dy * dy + dx * dx) / (2 * ss * ss) - dcol2 / (2 * config.sigma_color ** 2)  # log weight
         rq = ray(K, qx, qy)
         den = normal @ rq
         s = np.zeros(C)
@@ -78,6 +79,8 @@ def reference_ncc_cost(ref: np.ndarray, src: np.ndarray, K: np.ndarray, src_from
         weights.append(w)
         rvals.append(r)
         svals.append(s)
+    lmax = max(weights)
+    weights = [math.exp(w - lmax) for w in weights]
     wsum = sum(weights)
     weights = [w / wsum for w in weights]
     num, var_r, var_s, dmean2 = 0.0, 0.0, 0.0, 0.0
@@ -93,13 +96,15 @@ def reference_ncc_cost(ref: np.ndarray, src: np.ndarray, K: np.ndarray, src_from
         return MAX_COST, False
     ncc = num / math.sqrt(var_r * var_s)
     cost = 1 - ncc
-    if config.mean_sigma > 0:
-        cost += 1 - math.exp(-dmean2 / (2 * C * config.mean_sigma ** 2))
+    if image_rms is None:
+        image_rms = float(np.sqrt(ref.reshape(C, -1).var(axis=1).mean()))
+    if (config.mean_sigma or 0) > 0 and image_rms > 0:
+        cost += 1 - math.exp(-dmean2 / (2 * C * (config.mean_sigma * image_rms) ** 2))
     return min(max(cost, 0.0), MAX_COST), True
 
 
 def reference_source_cost(ref, src, K, src_from_ref, y, x, depth, normal, config: PatchMatchConfig,
-                          src_mask=None, src_depth=None) -> tuple[float, float, float]:
+                          src_mask=None, src_depth=None, image_rms: float | None = None) -> tuple[float, float, float]:
     """``(photometric cost, cos triangulation angle, forward-backward error)`` for one source.
 
     The cost is MAX_COST for an invalid source: centre behind the source or outside its image /
@@ -120,7 +125,7 @@ def reference_source_cost(ref, src, K, src_from_ref, y, x, depth, normal, config
         valid = False
     if normal @ b <= 0 or normal @ Xp >= 0:  # back-facing for the source or the reference
         valid = False
-    cost, ok = reference_ncc_cost(ref, src, K, src_from_ref, y, x, depth, normal, config)
+    cost, ok = reference_ncc_cost(ref, src, K, src_from_ref, y, x, depth, normal, config, image_rms)
     if not (valid and ok):
         cost = MAX_COST
     fb = math.inf
@@ -137,13 +142,13 @@ def reference_source_cost(ref, src, K, src_from_ref, y, x, depth, normal, config
 
 
 def reference_multiview_cost(ref, srcs, K, src_from_refs, y, x, depth, normal, config: PatchMatchConfig,
-                             src_masks=None, src_depths=None) -> float:
+                             src_masks=None, src_depths=None, image_rms: float | None = None) -> float:
     """Mean of the ``top_k_views`` best per-source costs (plus the geometric term with ``src_depths``)."""
     costs = []
     for i, (src, rel) in enumerate(zip(srcs, src_from_refs)):
         m = None if src_masks is None else src_masks[i]
         sd = None if src_depths is None else src_depths[i]
-        c, _, fb = reference_source_cost(ref, src, K, rel, y, x, depth, normal, config, m, sd)
+        c, _, fb = reference_source_cost(ref, src, K, rel, y, x, depth, normal, config, m, sd, image_rms)
         if src_depths is not None:
             c += config.geom_consistency_regularizer * min(fb, config.geom_consistency_max_cost)
         costs.append(c)
@@ -153,7 +158,7 @@ def reference_multiview_cost(ref, srcs, K, src_from_refs, y, x, depth, normal, c
 
 
 def reference_propagation_step(ref, srcs, K, src_from_refs, depth, normal, cost, color: int,
-                               config: PatchMatchConfig, dmin: float, dmax: float, mask=None):
+                               config: PatchMatchConfig, dmin: float, dmax: float, mask=None, image_rms=None):
     """One propagation half-pass on copies of ``depth (H, W)``, ``normal (3, H, W)``, ``cost (H, W)``.
 
     Every pixel of ``color`` (``(x + y) % 2``) inside ``mask`` tries the plane of each propagation
@@ -181,7 +186,7 @@ def reference_propagation_step(ref, srcs, K, src_from_refs, depth, normal, cost,
                 dp = (nq @ Xq) / den
                 if not dmin <= dp <= dmax:
                     continue
-                c = reference_multiview_cost(ref, srcs, K, src_from_refs, y, x, dp, nq, config)
+                c = reference_multiview_cost(ref, srcs, K, src_from_refs, y, x, dp, nq, config, image_rms=image_rms)
                 if c < best:
                     best, bd, bn = c, dp, nq.copy()
             cost[y, x], depth[y, x], normal[:, y, x] = best, bd, bn

@@ -7,6 +7,7 @@ import pytest
 
 from lumimvs.capture.simulate import SimulateConfig, run as simulate
 from lumimvs.cli import main
+from lumimvs.errors import LumimvsError
 from lumimvs.evaluate.against_gt import evaluate_reconstruction
 from lumimvs.features.transform import FeatureConfig
 from lumimvs.mvs.patchmatch import PatchMatchConfig
@@ -35,6 +36,14 @@ def test_fullon_reconstruction_of_a_textured_object(textured_capture, tmp_path, 
     # rerun: every stage is found finished, the points are rewritten identically
     before = ply.read_bytes()
     assert run(cfg, textured_capture, tmp_path / "rec", progress=False).read_bytes() == before
+    # ... but not with other settings: the folder's maps and features were made with these
+    other = ReconstructConfig(features=FeatureConfig(method="fullon"), patchmatch=PatchMatchConfig(window_radius=2, num_iterations=3))
+    with pytest.raises(LumimvsError, match=r"patchmatch.json: made with other settings \(window_radius: 3 -> 2\)"):
+        run(other, textured_capture, tmp_path / "rec", progress=False)
+    with pytest.raises(LumimvsError, match=r"features/config.json: made with other settings \(pca_components"):
+        run(ReconstructConfig(features=FeatureConfig(method="fullon", pca_components=2), patchmatch=pm),
+            textured_capture, tmp_path / "rec", progress=False)
+    assert ply.read_bytes() == before
     capsys.readouterr()
     assert main(["evaluate", str(ply), "--gt", str(textured_capture), "--tau", "2.5", "--json"]) == 0
     last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -97,7 +97,7 @@ def test_propagation_step_equals_reference(rng, plane_rig, color):
     rels = [pm.relative_pose(cams[0], cams[s]) for s in (1, 2, 3, 4)]
     rd, rn, rc = reference_propagation_step(images[0].numpy(), [im.numpy() for im in images[1:]], K, rels,
                                             depth.numpy(), normal.numpy(), cost.numpy(), color, cfg, 400, 600,
-                                            mask=mask.numpy())
+                                            mask=mask.numpy(), image_rms=ctx.image_rms)
     pm.propagate_step(ctx, depth, normal, cost, color)
     assert np.allclose(cost.numpy(), rc, atol=1e-9)
     assert np.allclose(depth.numpy(), rd, atol=1e-9)

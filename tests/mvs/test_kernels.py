@@ -41,7 +41,9 @@ def _hypotheses(rng, W, H, n, dtype):
 
 @pytest.mark.parametrize("C,dtype,tol,mean_sigma", [(4, torch.float32, 1e-5, 0.0), (3, torch.float32, 1e-5, 0.0),
                                                     (4, torch.float64, 1e-9, 0.0), (1, torch.float64, 1e-9, 0.0),
-                                                    (4, torch.float64, 1e-9, 0.2), (3, torch.float32, 1e-5, 0.2)])
+                                                    (4, torch.float64, 1e-9, 0.2),
+                                                    # the mean term scales float32 rounding of the means by ~1 / sigma^2
+                                                    (3, torch.float32, 1e-4, 0.2)])
 def test_numba_source_costs_equal_torch_and_reference(rng, plane_rig, C, dtype, tol, mean_sigma):
     cfg = PatchMatchConfig(window_radius=3, depth_min=300, depth_max=700, mean_sigma=mean_sigma)
     K, W, H, images, masks, depths, ctx, rels = _scene(rng, plane_rig, C, dtype, cfg)
@@ -55,11 +57,11 @@ def test_numba_source_costs_equal_torch_and_reference(rng, plane_rig, C, dtype, 
     fin = torch.isfinite(fb_t)
     assert torch.allclose(fb_n[fin].double(), fb_t[fin].double(), atol=1e-3 if dtype == torch.float32 else 1e-9)
     # invalid projections, masks and missing source depths all occur, and so do valid costs
-    assert (c_n == pm.MAX_COST).float().mean() > 0.1 and (c_n < 1.5).float().mean() > 0.3
+    assert (c_n == pm.MAX_COST).float().mean() > 0.1 and (c_n < (1.5 if mean_sigma == 0 else 2.0)).float().mean() > 0.3
     assert torch.isinf(fb_n).any() and fin.any()
     if mean_sigma > 0:  # the mean term is there: the costs exceed NCC's where the windows' means differ
         plain = kn.source_costs_details(pm._Context(images, K, plane_rig[1], 0, [1, 2, 3, 4], PatchMatchConfig(
-            window_radius=3, depth_min=300, depth_max=700), masks=masks, source_depths=depths).kernel_inputs, y, x, d, nn)[0]
+            window_radius=3, depth_min=300, depth_max=700, mean_sigma=0), masks=masks, source_depths=depths).kernel_inputs, y, x, d, nn)[0]
         vis = c_n < pm.MAX_COST
         assert (c_n[vis] >= plain[vis] - tol).all() and (c_n[vis] - plain[vis]).mean() > 0.05
     ref = images[0].double().numpy()
@@ -67,7 +69,7 @@ def test_numba_source_costs_equal_torch_and_reference(rng, plane_rig, C, dtype, 
         for s in range(4):
             c, cos_tri, fb = reference_source_cost(ref, images[s + 1].double().numpy(), K, rels[s], int(y[q]), int(x[q]),
                                                    float(d[q]), nn[q].double().numpy(), cfg, masks[s + 1].numpy(),
-                                                   depths[s + 1].double().numpy())
+                                                   depths[s + 1].double().numpy(), ctx.image_rms)
             assert abs(float(c_n[s, q]) - c) < tol, (q, s, float(c_n[s, q]), c)
             assert abs(float(ct_n[s, q]) - cos_tri) < tol
             assert np.isinf(fb) == bool(torch.isinf(fb_n[s, q]))
@@ -90,7 +92,8 @@ def test_numba_multiview_costs(rng, plane_rig, geometric):
         r = reference_multiview_cost(images[0].numpy(), [im.numpy() for im in images[1:]], K, rels, int(y[q]),
                                      int(x[q]), float(d[q]), nn[q].numpy(), cfg,
                                      src_masks=[m.numpy() for m in masks[1:]],
-                                     src_depths=None if depths is None else [dd.numpy() for dd in depths[1:]])
+                                     src_depths=None if depths is None else [dd.numpy() for dd in depths[1:]],
+                                     image_rms=ctx.image_rms)
         assert abs(float(fast[q]) - r) < 1e-9, (q, float(fast[q]), r)
     # several hypotheses per pixel; inactive entries are skipped (inf)
     D, N = torch.stack([d, d * 1.01]), torch.stack([nn, nn])
