@@ -332,7 +332,9 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, progress: bool = Tr
         "",
         f"A virtual lightstage capture of the built-in scene `{cfg.scene}` ({cap.num_views} turntable views, "
         f"{cap.image.width} x {cap.image.height} pixels, ~{_footprint(cap):.2f} mm per pixel at the object), "
-        f"reconstructed three ways through the same PatchMatch stereo and fusion, and compared with the "
+        f"reconstructed three ways through the same PatchMatch stereo and fusion (for the learned features the "
+        f"matching cost also compares the windows' mean values, which are the same in every view by "
+        f"construction; the photos keep COLMAP's NCC), and compared with the "
         f"ground-truth surface. Accuracy: share of reconstructed points within tau of the true surface; "
         f"completeness: share of the visible true surface within tau of a reconstructed point.",
         "",

@@ -50,8 +50,9 @@ class ReconstructConfig:
                 "fusion": dataclasses.asdict(self.fusion)}
 
 
-LEARNED_FEATURES_MEAN_SIGMA = 0.12
-"""``PatchMatchConfig.mean_sigma`` for learned features (measured on the glossy-blob capture, see there)."""
+LEARNED_FEATURES_MEAN_SIGMA = 0.5
+"""``PatchMatchConfig.mean_sigma`` for learned features (the sweep on the glossy-blob capture is in
+its docstring and in docs/results.md)."""
 
 
 def resolve_patchmatch(pm: PatchMatchConfig, method: str) -> PatchMatchConfig:

@@ -22,9 +22,14 @@ def register(cli: click.Group) -> None:
 @click.option("--window-radius", type=int, default=None, help="PatchMatch window radius (COLMAP default 5).")
 @click.option("--window-step", type=int, default=None, help="PatchMatch window step (lumimvs default 2, COLMAP 1).")
 @click.option("--iterations", type=int, default=None, help="PatchMatch iterations (COLMAP default 5).")
+@click.option("--source-views", type=int, default=None, help="PatchMatch source views per view (lumimvs default 6).")
+@click.option("--mean-sigma", type=float, default=None,
+              help="Window-mean term of the cost, relative to the image RMS; 0: NCC only (COLMAP). "
+                   "Default: 0.5 for learned features, 0 for photos.")
 @click.option("--no-geom", is_flag=True, help="Skip the geometric-consistency pass.")
 @click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
-def reconstruct(capture, out, method, model, device, window_radius, window_step, iterations, no_geom, overwrite):
+def reconstruct(capture, out, method, model, device, window_radius, window_step, iterations, source_views, mean_sigma,
+                no_geom, overwrite):
     """Capture -> features -> PatchMatch -> fusion: writes OUT/points.ply (object frame, mm)."""
     from lumimvs.features.transform import FeatureConfig
     from lumimvs.mvs.patchmatch import PatchMatchConfig
@@ -37,6 +42,10 @@ def reconstruct(capture, out, method, model, device, window_radius, window_step,
         pm["window_step"] = window_step
     if iterations is not None:
         pm["num_iterations"] = iterations
+    if source_views is not None:
+        pm["num_source_views"] = source_views
+    if mean_sigma is not None:
+        pm["mean_sigma"] = mean_sigma
     if no_geom:
         pm["geom_consistency"] = False
     cfg = ReconstructConfig(features=FeatureConfig(method=method, model=model, device=device),

@@ -5,13 +5,16 @@ pattern photos per colour channel, the network runs on the object's pixels in me
 batches, the per-channel features are concatenated (3 x 16 = 48-d for RGB), and a PCA over all
 pixels of all views reduces them to ``pca_components`` channels. ``"fullon"``: the full-on photo
 (grey). ``"albedo-normal"``: diffuse albedo + object-frame normal from photometric stereo with
-the six face photos.
+the six face photos (6 channels), reduced by the same PCA to ``pca_components`` channels: the
+MVS then sees as many channels as for the features (the three albedo channels of a one-colour
+object carry about one channel of information) and runs the 4-channel fast kernel (2.3 x faster
+per pass than 6 channels).
 
 Output folder::
 
     OUT/features/NN.npy     (H, W, C) float32 feature map, 0 off the mask
     OUT/features/NN.png     the first three channels as colour, for people
-    OUT/features/pca.json   the PCA (features method)
+    OUT/features/pca.json   the PCA (features, albedo-normal)
     OUT/masks/NN.png        the object mask used (8-bit)
     OUT/features/config.json
 """
@@ -134,7 +137,9 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
     fdir, mdir = out / "features", out / "masks"
     done = fdir / "config.json"
     if done.exists() and not overwrite:  # finished earlier (config.json is written last)
-        check_same_settings(done, json.loads(done.read_text()).get("config", {}), cfg.to_dict(), ("device", "batch"))
+        same_model = lambda d: {**d, "model": d.get("model") or "default"}  # noqa: E731 (None is the shipped model)
+        check_same_settings(done, same_model(json.loads(done.read_text()).get("config", {})), same_model(cfg.to_dict()),
+                            ("device", "batch"))
         return fdir
     fdir.mkdir(parents=True, exist_ok=True)
     mdir.mkdir(parents=True, exist_ok=True)
@@ -166,6 +171,10 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
         for v in tqdm(range(V), desc=cfg.method, unit="view", disable=not progress):
             img = fullon_image(capture, v) if cfg.method == "fullon" else albedo_normal_image(capture, v, masks[v])
             per_view.append(img[masks[v]])
+        if per_view[0].shape[1] > cfg.pca_components:
+            pca = fit_pca(np.concatenate(per_view), cfg.pca_components, seed=cfg.seed)
+            per_view = [pca.transform(f) for f in per_view]
+            pca.save(fdir / "pca.json")
     allf = np.concatenate(per_view)
     lo, hi = np.percentile(allf, 1, axis=0), np.percentile(allf, 99, axis=0)
     H, W = masks[0].shape

@@ -47,6 +47,9 @@ Differences from COLMAP (in addition to the two above):
 
 - images are C-channel float tensors, not 8-bit grey; the bilateral colour distance is the
   channel-mean squared difference, and NCC is the paper's multi-channel form;
+- for learned features the per-source cost adds a window-mean term to ``1 - NCC``
+  (``mean_sigma``): features that are the same in every view make their absolute values
+  evidence, which NCC discards (on a textureless object it is most of the evidence);
 - ``num_samples``, ``ncc_sigma`` and ``incident_angle_sigma`` parametrise COLMAP's view-selection
   likelihood, which is replaced by the top-k rule; they are kept for configuration compatibility and
   unused (the incident angle enters as a hard back-facing test);
@@ -115,10 +118,13 @@ class PatchMatchConfig:
     NCC ignores a window's mean, so on the smooth feature fields of a textureless object a window
     shifted along the feature gradient still scores NCC ~ 1; features made to be the same in every
     view make the means themselves evidence -- photos under view-dependent highlights or another
-    exposure do not. ``None``: ``lumimvs reconstruct`` picks 0.12 for learned features and 0 for
+    exposure do not. ``None``: ``lumimvs reconstruct`` picks 0.5 for learned features and 0 for
     photos (``pipeline.resolve_patchmatch``); here None means 0. The filter's ``filter_min_ncc``
-    test applies to the sum. Measured on the glossy-blob capture (512 x 375, 24 views, 6 sources),
-    learned features: accuracy / completeness at 1 mm 77.8 / 74.0 % with 0, 86.5 / 84.2 % with 0.12."""
+    test applies to the sum. Measured on the glossy-blob capture (512 x 375, 24 views, 6 sources,
+    learned features), accuracy / completeness at 1 mm: 0 (NCC only) 77.8 / 74.0 %, 0.06 85.5 /
+    77.1 %, 0.12 86.5 / 84.2 %, 0.24 90.5 / 87.0 %, 0.48 94.3 / 88.9 %, 0.96 89.0 / 85.4 %, 2.0
+    81.5 / 78.6 % (the values up to 0.48 were run as absolute sigmas, converted with the views'
+    RMS of 2.45-2.63)."""
     min_triangulation_angle: float = 1.0
     """Degrees; sources with a smaller triangulation angle at the hypothesis point get the max cost."""
     incident_angle_sigma: float = 0.9
@@ -141,9 +147,12 @@ class PatchMatchConfig:
     """Keep a pixel with at least this many consistent sources (COLMAP 2)."""
     filter_geom_consistency_max_cost: float = 1.0
     """Geometric pass: a consistent source has a forward-backward error <= this, pixels (COLMAP 1)."""
-    num_source_views: int = 4
-    """Source views per reference view: the nearest by optical-axis angle (lumimvs)."""
-    top_k_views: int = 2
+    num_source_views: int = 6
+    """Source views per reference view: the nearest by optical-axis angle (lumimvs). On a 24-view
+    turntable 6 reach +-45 deg: the wider baselines give more depth precision per pixel of matching
+    error. Measured on the glossy-blob capture (512 x 375, learned features, NCC only): accuracy /
+    completeness at 1 mm 76.0 / 61.5 % with 4 sources (top 2), 77.8 / 74.0 % with 6 (top 3)."""
+    top_k_views: int = 3
     """Multi-view cost = mean of the k best per-source costs (lumimvs; replaces view selection)."""
     propagation_distances: tuple[int, ...] = (1, 5)
     """Odd pixel distances of the up/down/left/right propagation neighbours (lumimvs; Gipuma's pattern)."""

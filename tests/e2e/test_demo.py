@@ -5,6 +5,7 @@ import json
 
 from lumimvs.cli import main
 from lumimvs.demo import DemoConfig, run_demo
+from lumimvs.pipeline import LEARNED_FEATURES_MEAN_SIGMA
 
 
 def test_tiny_demo(tmp_path, capsys):
@@ -23,6 +24,9 @@ def test_tiny_demo(tmp_path, capsys):
     for name in ("inputs.png", "depth.png", "clouds.png", "errors.png", "demo.json", "features/points.ply"):
         assert (tmp_path / "demo" / name).stat().st_size > 0, name
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == last
+    # the window-mean term is on for the learned features and off (NCC, as COLMAP) for photos
+    used = {m: json.loads((tmp_path / "demo" / m / "reconstruct.json").read_text())["patchmatch"]["mean_sigma"] for m in r}
+    assert used == {"features": LEARNED_FEATURES_MEAN_SIGMA, "fullon": 0.0, "albedo-normal": 0.0}
     # a rerun resumes everything (no re-simulation, no re-matching) and reports the same numbers
     run_demo(tmp_path / "demo", cfg, progress=False)
     assert json.loads(report.read_text().strip().splitlines()[-1]) == last

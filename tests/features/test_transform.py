@@ -51,9 +51,17 @@ def test_features_equal_the_network_on_rebuilt_measurements(model_capture):
 
 def test_baselines_and_rerun_skips(model_capture):
     root, cap_dir = model_capture
-    for method, channels in (("fullon", 1), ("albedo-normal", 6)):
+    for method, channels in (("fullon", 1), ("albedo-normal", 4)):
         fdir = run(FeatureConfig(method=method), cap_dir, root / method, progress=False)
         assert np.load(fdir / "00.npy").shape == (94, 128, channels)
+    # albedo (3) + normal (3), reduced by the PCA to 4 channels: the PCA of the 6-channel maps
+    raw = run(FeatureConfig(method="albedo-normal", pca_components=6), cap_dir, root / "an6", progress=False)
+    six = np.load(raw / "00.npy")
+    assert six.shape[2] == 6 and not (raw / "pca.json").exists()
+    doc = json.loads((fdir / "pca.json").read_text())
+    mask = six.any(axis=2)
+    np.testing.assert_allclose(np.load(fdir / "00.npy")[mask], (six[mask] - doc["mean"]) @ np.array(doc["components"]).T,
+                               atol=1e-4)
     mtime = (fdir / "00.npy").stat().st_mtime_ns
     run(FeatureConfig(method="albedo-normal"), cap_dir, root / "albedo-normal", progress=False)
     assert (fdir / "00.npy").stat().st_mtime_ns == mtime
