@@ -103,3 +103,31 @@ def test_propagation_step_equals_reference(rng, plane_rig, color):
     assert np.allclose(depth.numpy(), rd, atol=1e-9)
     assert np.allclose(normal.numpy(), rn, atol=1e-9)
     assert (depth != before).sum() > 5  # the step did something
+
+
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_mean_term_sees_what_ncc_cannot(backend):
+    """A fronto-parallel plane whose two channels are linear ramps in X, the same in both views: a
+    window shifted along the ramp is an affine copy, so NCC scores every depth as perfect; the
+    window-mean term gives the true depth the lowest cost."""
+    W, H, f, z, base = 64, 48, 400.0, 500.0, 20.0
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
+    cams = [np.eye(4), np.eye(4)]
+    cams[1][0, 3] = -base  # the source camera sits 20 mm along +x
+
+    def ramp(cx):  # the plane point's X seen by pixel columns of a camera at x = cx
+        X = cx + (np.arange(W) - K[0, 2]) / f * z
+        chans = [0.01 * X + 0.5, -0.02 * X + 0.3]
+        return torch.from_numpy(np.stack([np.broadcast_to(c, (H, W)) for c in chans]).copy())
+
+    images = [ramp(0.0), ramp(base)]
+    y, x = torch.tensor([24, 24, 24]), torch.tensor([31, 31, 31])
+    depth = torch.tensor([400.0, z, 700.0], dtype=torch.float64)
+    normal = torch.tensor([[0, 0, -1.0]] * 3, dtype=torch.float64)
+    costs = {}
+    for sigma in (0.0, 0.5):
+        cfg = pm.PatchMatchConfig(depth_min=300, depth_max=800, mean_sigma=sigma, backend=backend)
+        costs[sigma] = pm.hypothesis_costs(pm._Context(images, K, cams, 0, [1], cfg), y, x, depth, normal)
+    assert torch.all(costs[0.0].abs() < 1e-6), costs[0.0]  # NCC: blind
+    c = costs[0.5]
+    assert c[1] < 1e-6 and c[0] > 0.03 and c[2] > 0.03, c
