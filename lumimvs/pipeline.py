@@ -108,6 +108,9 @@ def patchmatch_views(images, masks, K, cams, pm: PatchMatchConfig, rec: Path, ov
     if settings.exists() and not overwrite:
         check_same_settings(settings, json.loads(settings.read_text()), pm.to_dict(), ("backend", "chunk_size"))
     else:
+        if not overwrite and any(any((d / "depth").glob("*.npy")) for d in (photo_dir, geo_dir)):
+            raise LumimvsError(f"{rec / 'mvs'}: depth maps without {settings.name} (made by an older lumimvs, settings "
+                               "unknown); pass --overwrite to redo them or choose another output folder")
         write_json_atomic(settings, pm.to_dict())
     bar = tqdm(total=2 * V if pm.geom_consistency else V, desc="patchmatch", unit="pass", disable=not progress)
     for v in range(V):

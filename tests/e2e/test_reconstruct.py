@@ -43,6 +43,9 @@ def test_fullon_reconstruction_of_a_textured_object(textured_capture, tmp_path, 
     with pytest.raises(LumimvsError, match=r"features/config.json: made with other settings \(pca_components"):
         run(ReconstructConfig(features=FeatureConfig(method="fullon", pca_components=2), patchmatch=pm),
             textured_capture, tmp_path / "rec", progress=False)
+    (tmp_path / "rec" / "mvs" / "patchmatch.json").unlink()  # maps whose settings nobody recorded
+    with pytest.raises(LumimvsError, match="older lumimvs"):
+        run(cfg, textured_capture, tmp_path / "rec", progress=False)
     assert ply.read_bytes() == before
     capsys.readouterr()
     assert main(["evaluate", str(ply), "--gt", str(textured_capture), "--tau", "2.5", "--json"]) == 0

@@ -83,7 +83,7 @@ def test_numba_multiview_costs(rng, plane_rig, geometric):
     y, x, d, nn = _hypotheses(rng, W, H, 30, torch.float64)
     fast = kn.hypothesis_costs(ctx.kernel_inputs, y, x, d, nn)
     ctx_t = pm._Context([im for im in images], K, plane_rig[1], 0, [1, 2, 3, 4],
-                        PatchMatchConfig(window_radius=2, depth_min=300, depth_max=700, backend="torch"),
+                        PatchMatchConfig(window_radius=2, depth_min=300, depth_max=700, top_k_views=2, backend="torch"),
                         masks=masks, source_depths=depths)
     assert ctx.use_numba and not ctx_t.use_numba
     slow = pm.hypothesis_costs(ctx_t, y, x, d, nn)
@@ -116,7 +116,7 @@ def test_plane_both_backends():
     gt_d, gt_n = views[0][1], views[0][2]
     out = {}
     for backend in ("torch", "numba"):
-        cfg = PatchMatchConfig(depth_min=300, depth_max=800, window_radius=3, filter=False, backend=backend)
+        cfg = PatchMatchConfig(depth_min=300, depth_max=800, window_radius=3, filter=False, top_k_views=2, backend=backend)
         depth, nrm, cost = run_patchmatch([v[0] for v in views], K, cams, 0, [1, 2, 3, 4], cfg)
         rel = np.abs(depth.numpy() - gt_d) / gt_d
         ang = np.degrees(np.arccos(np.clip((nrm.numpy() * gt_n).sum(0), -1, 1)))

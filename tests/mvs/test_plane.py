@@ -11,7 +11,8 @@ from lumimvs.mvs import PatchMatchConfig, run_patchmatch
 def test_plane_recovered(normal):
     W, H = 64, 48
     K, cams, views = plane_scene(normal, W, H)
-    cfg = PatchMatchConfig(depth_min=300, depth_max=800, window_radius=3, filter=False)
+    # 4 sources, some of which leave the image near its border: the best 2 (the default of 6 sources is 3)
+    cfg = PatchMatchConfig(depth_min=300, depth_max=800, window_radius=3, filter=False, top_k_views=2)
     depth, nrm, cost = run_patchmatch([v[0] for v in views], K, cams, 0, [1, 2, 3, 4], cfg)
     gt_d, gt_n = views[0][1], views[0][2]
     rel = np.abs(depth.numpy() - gt_d) / gt_d
