@@ -7,8 +7,9 @@ pixels of all views reduces them to ``pca_components`` channels. ``"fullon"``: t
 (grey). ``"albedo-normal"``: diffuse albedo + object-frame normal from photometric stereo with
 the six face photos (6 channels), reduced by the same PCA to ``pca_components`` channels: the
 MVS then sees as many channels as for the features (the three albedo channels of a one-colour
-object carry about one channel of information) and runs the 4-channel fast kernel (2.3 x faster
-per pass than 6 channels).
+object carry about one channel of information) and runs the 4-channel fast kernel (a 6-channel
+pass over the demo capture took 6.2 s, a 4-channel one 2.75 s; accuracy / completeness at 1 mm
+30.2 / 13.8 % with 6 channels, 29.4 / 13.9 % with 4).
 
 Output folder::
 
@@ -20,7 +21,6 @@ Output folder::
 """
 
 from __future__ import annotations
-
 
 import dataclasses
 import json

@@ -118,11 +118,12 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_is_exact(tmp_path, reference, monk
         return real(*a, **kw)
 
     monkeypatch.setattr(tr, "sample_training_batch", sample_and_interrupt)
+    before = signal.getsignal(signal.SIGINT)  # default_int_handler, or SIG_IGN in a background job
     with pytest.raises(KeyboardInterrupt):
         run(small_cfg(checkpoint_every=100), out, progress=False)
     monkeypatch.setattr(tr, "sample_training_batch", real)
     assert load_checkpoint(out / "checkpoints" / "last.pt")["step"] == 10
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+    assert signal.getsignal(signal.SIGINT) is before  # handler restored
     run(small_cfg(checkpoint_every=100), out, resume=True, progress=False)
     assert_same_weights(weights(out), weights(reference))
 
