@@ -8,14 +8,18 @@ import platform
 import time
 from pathlib import Path
 
+from lumimvs.allocator import keep_freed_memory
+
 RESULTS = Path(__file__).parent / "results"
+# the benchmarks time what the CLI runs, and the CLI keeps freed memory (lumimvs/allocator.py)
+KEEPS_FREED_MEMORY = keep_freed_memory()
 
 
 def machine() -> dict:
     import torch
 
     return {"cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(), "python": platform.python_version(),
-            "torch": torch.__version__, "machine": platform.machine()}
+            "torch": torch.__version__, "machine": platform.machine(), "keeps_freed_memory": KEEPS_FREED_MEMORY}
 
 
 def print_table(rows: list[dict], columns: list[str]) -> None:

@@ -122,6 +122,9 @@ for _register in (_register_capture, _register_features, _register_train, _regis
 
 
 def main(argv=None) -> int:
+    from lumimvs.allocator import keep_freed_memory
+
+    keep_freed_memory()
     try:
         rc = cli.main(args=argv, prog_name="lumimvs", standalone_mode=False)
     except LumimvsError as e:

@@ -11,6 +11,7 @@ and quantisation. The result is a capture folder in the format real captures use
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import time
 from dataclasses import dataclass
@@ -23,7 +24,7 @@ from tqdm import tqdm
 from lumimvs.capture.format import CAPTURE_JSON, Capture, ImageInfo, PatternSet, load_capture
 from lumimvs.capture.scenes import DEFAULT_SCENE, Scene, load_scene
 from lumimvs.errors import LumimvsError
-from lumimvs.io.files import atomic_path, write_text_atomic
+from lumimvs.io.files import atomic_path, check_same_settings, write_text_atomic
 from lumimvs.io.images import write_image, write_png
 from lumimvs.render.lumitexel import render_diffuse_specular
 from lumimvs.render.points import SurfacePoints
@@ -71,8 +72,10 @@ class SimulateConfig:
     """Exposure puts the brightest pixel seen in two probe views at ``1 / headroom`` of full scale."""
     seed: int = 0
     """Seed of the camera noise (per view, so resumed captures are identical)."""
-    chunk: int = 1024
-    """Surface samples rendered at once (memory: chunk x 3 x LEDs x 4 bytes)."""
+    chunk: int = 256
+    """Surface samples rendered at once (memory: chunk x 2 x LEDs x 4 bytes, 50 MB on the paper rig).
+    Does not change the photos. One view of the demo capture on one thread: 4.6 s at 256, 4.9 s at
+    128, 5.2 s at 512, 6.0 s at 1024 (the buffer no longer fits the caches the pattern product reads)."""
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -167,7 +170,8 @@ def shadow_visibility(scene: Scene, points: np.ndarray, geo_normals: np.ndarray,
     """
     P, T = len(points), len(targets)
     vis = np.zeros((P, T), dtype=np.float32)
-    origins = points + 1e-3 * geo_normals * np.maximum(1.0, np.abs(points).max())
+    # the offset off the surface scales with each point's own coordinates, so it does not depend on the chunk
+    origins = points + 1e-3 * geo_normals * np.maximum(1.0, np.abs(points).max(axis=1, keepdims=True))
     step = max(1, max_rays // max(T, 1))
     for s in range(0, P, step):
         o = origins[s:s + step]
@@ -260,13 +264,15 @@ def render_view(scene: Scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg:
             cell, centroids = led_cells(rig, cfg.shadow_cell_mm)
             targets = centroids @ rotation_z(theta)  # LED cells in the object frame at this view
         geo_n = scene.mesh.face_normals[s_tri]
+        # one lumitexel buffer for every chunk: a fresh 200 MB array per chunk costs page faults
+        buf = np.empty((min(cfg.chunk, len(s_pix)), 2, rig.n_leds), np.float32)
         for s in range(0, len(s_pix), cfg.chunk):
             sl = slice(s, s + cfg.chunk)
             pts = SurfacePoints(s_pt[sl], normals[sl], mat.tangent[sl], mat.rho_d[sl], mat.rho_s[sl],
                                 mat.alpha_x[sl], mat.alpha_y[sl])
             vis = shadow_visibility(scene, s_pt[sl], geo_n[sl], targets) if cfg.shadows else None  # (n, cells)
-            ds = render_diffuse_specular(pts, rig, theta, visibility=vis,
-                                         visibility_cells=cell if cfg.shadows else None)      # (n, 2, L)
+            ds = render_diffuse_specular(pts, rig, theta, visibility=vis, visibility_cells=cell if cfg.shadows else None,
+                                         out=buf[:len(pts)])                                  # (n, 2, L)
             prod = (ds.reshape(-1, rig.n_leds) @ W_photos).reshape(len(pts), 2, n_ph)
             kd = (mat.rho_d[sl] / np.pi).astype(np.float32)                  # (n, 3)
             ph = kd[:, :, None] * prod[:, None, 0] + prod[:, None, 1]         # (n, 3, n_ph)
@@ -343,9 +349,11 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
 
     if (out / CAPTURE_JSON).exists() and not overwrite:
         cap = load_capture(out)
-        if cap.extra.get("simulation") != sim_doc:
-            raise LumimvsError(f"{out / CAPTURE_JSON}: a capture with other settings exists; pass --overwrite "
-                               "to replace it or choose another --out")
+        old = cap.extra.get("simulation") or {}
+        check_same_settings(out / CAPTURE_JSON, old.get("config", {}), sim_doc["config"], ignore=("chunk",))
+        if old.get("scene") != json.loads(json.dumps(sim_doc["scene"])):  # the same scene file, edited
+            raise LumimvsError(f"{out / CAPTURE_JSON}: made with other settings (the scene's description); pass "
+                               "--overwrite to replace it or choose another --out")
     else:
         # exposure per photo from two coarse probe views, fixed before any view is written
         probe = [render_view(scene, rig, rig.turntable.angles[v], W_photos, cfg, pixel_stride=4)

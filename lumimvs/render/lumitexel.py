@@ -73,15 +73,17 @@ def render_lumitexels(points: SurfacePoints, rig: Rig, theta, *, backend: str = 
     return res[:, 0] if grey else res
 
 
-def render_diffuse_specular(points: SurfacePoints, rig: Rig, theta, visibility=None, visibility_cells=None) -> np.ndarray:
+def render_diffuse_specular(points: SurfacePoints, rig: Rig, theta, visibility=None, visibility_cells=None,
+                            out: np.ndarray | None = None) -> np.ndarray:
     """``(P, 2, L)`` float32: per LED the diffuse response per unit ``rho_d / pi`` and the specular
     response, so that the lumitexel of channel c is ``rho_d[:, c] / pi * out[:, 0] + out[:, 1]``.
 
     For the simulator: photos of RGB points need two pattern products per point instead of three.
     ``visibility_cells`` (``(L,)`` ints): ``visibility`` is ``(P, n_cells)``, one value per LED cell
-    (the simulator's shadow rays), read by each LED through its cell index.
+    (the simulator's shadow rays), read by each LED through its cell index. ``out``: a C-contiguous
+    float32 ``(P, 2, L)`` array to write into (a caller rendering chunk after chunk reuses one).
     """
-    return _render_numba(points, rig, theta, visibility, None, split=True, visibility_cells=visibility_cells)
+    return _render_numba(points, rig, theta, visibility, out, split=True, visibility_cells=visibility_cells)
 
 
 def _render_numba(points, rig, theta, visibility, out, split=False, visibility_cells=None):

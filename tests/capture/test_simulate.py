@@ -120,6 +120,18 @@ def test_shadows_darken_the_bottom_of_the_bowl():
     assert shadowed.photos[r, c, :, top].mean() > 0.8 * lit.photos[r, c, :, top].mean()
 
 
+def test_chunk_size_does_not_change_the_photos():
+    # the renderer reuses one buffer across chunks; a short last chunk must not see stale rows
+    rig = get_preset("lightstage-lite", scale=1 / 48)
+    scene = load_scene("concave-bowl", rig.working_volume)
+    base = dict(rig="lightstage-lite", scale=1 / 48, patterns=("fullon", "faces"), supersample=2)
+    _, _, Wp = build_pattern_sets(SimulateConfig(**base), rig)
+    one = render_view(scene, rig, 0.4, Wp, SimulateConfig(**base, chunk=100_000))
+    many = render_view(scene, rig, 0.4, Wp, SimulateConfig(**base, chunk=37))
+    assert one.n_samples > 37 * 3 and one.n_samples % 37
+    np.testing.assert_allclose(many.photos, one.photos, rtol=1e-5, atol=1e-7 * one.photos.max())
+
+
 def test_block_and_exact_shadows_agree():
     rig = get_preset("lightstage-lite", scale=1 / 48)
     scene = load_scene("concave-bowl", rig.working_volume)
@@ -144,8 +156,10 @@ def test_resume_skips_finished_views_and_is_deterministic(tmp_path):
     assert (out / "views/01/fullon.png").read_bytes() == first           # same noise, same bytes
     assert (out / "views/02/fullon.png").stat().st_mtime_ns == mtime      # finished view not redone
     other = SimulateConfig(**{**cfg.to_dict(), "patterns": ("fullon",), "seed": 5})
-    with pytest.raises(Exception, match="other settings"):
+    with pytest.raises(Exception, match=r"other settings \(seed: 0 -> 5\)"):
         run(other, out, progress=False)
+    # the chunk size does not change the photos, so a resume may pick another
+    run(SimulateConfig(**{**cfg.to_dict(), "patterns": ("fullon",), "chunk": 7}), out, progress=False)
 
 
 def test_gt_samples_are_on_the_surface_and_seen_twice(small_capture):
