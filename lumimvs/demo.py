@@ -232,25 +232,26 @@ def draw_clouds(capture_dir: Path, results: dict, out: Path, tau: float = 1.0, v
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from scipy.spatial import cKDTree
-
     from lumimvs.capture.format import load_capture
-    from lumimvs.evaluate.against_gt import load_ground_truth
+    from lumimvs.evaluate.against_gt import ground_truth
     from lumimvs.io.files import atomic_path
-    from lumimvs.io.ply import read_points_ply
+    from lumimvs.io.ply import read_ply, read_points_ply
     from lumimvs.pipeline import cams_from_object
 
     cap = load_capture(capture_dir)
     T = cams_from_object(cap)[view]
     K = cap.rig.camera.K
-    surface, _ = load_ground_truth(capture_dir)
-    tree = cKDTree(surface)
     rows, cols = object_box(capture_dir, view)
     fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 3.9), squeeze=False)
     sc = None
     for ax, (method, r) in zip(axes[0], results.items()):
-        xyz, _ = read_points_ply(r["points"])
-        err, _ = tree.query(xyz)
+        errors = Path(r["points"]).with_name("errors.ply")  # written by the evaluation: the points and their errors
+        if errors.is_file():
+            arr = read_ply(errors)
+            xyz, err = np.stack([arr["x"], arr["y"], arr["z"]], -1).astype(np.float64), arr["error"]
+        else:
+            xyz, _ = read_points_ply(r["points"])
+            err = ground_truth(capture_dir).distances(xyz)
         Y = xyz @ T[:3, :3].T + T[:3, 3]
         order = np.argsort(-Y[:, 2])  # far first, so that near points are drawn on top
         u = K[0, 0] * Y[order, 0] / Y[order, 2] + K[0, 2]

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from lumimvs.errors import FormatError, LumimvsError
+from lumimvs.io.images import png_header
 
 N_LIGHTS = 96
 PHOTO_MAX = 65535.0
@@ -209,22 +210,6 @@ def _check_photo_array(path: Path, img: np.ndarray, width: int, height: int) -> 
         raise FormatError(path, None, f"photo is {img.shape[1]} x {img.shape[0]}, expected {width} x {height}")
 
 
-def _png_header(path: Path) -> tuple[int, int, int, int]:
-    """``(width, height, bit depth, planes)`` of a PNG from its header, without decoding the pixels."""
-    import png
-
-    if not path.is_file():
-        raise FormatError(path, None, "no such file")
-    try:
-        with open(path, "rb") as f:
-            r = png.Reader(file=f)
-            r.preamble()
-            info = (r.width, r.height, r.bitdepth, r.planes)
-    except (OSError, png.Error, ValueError) as e:
-        raise FormatError(path, None, f"not a readable PNG ({e})") from None
-    return info
-
-
 def _read_matrix_txt(path: Path, what: str) -> np.ndarray:
     if not path.is_file():
         raise FormatError(path, None, f"no such file ({what})")
@@ -360,9 +345,11 @@ def open_object(root: str | Path, name: str, check_photos: bool = True) -> Dilig
             raise FormatError(vdir / MASK_FILE, None, "no such file (the object mask)")
         paths = [vdir / photo_name(k) for k in range(N_LIGHTS)] if check_photos else [vdir / photo_name(0)]
         for p in paths:
-            w, h, depth, planes = _png_header(p)
-            if depth != 16 or planes != 3:
-                raise FormatError(p, None, f"{depth}-bit PNG with {planes} channel(s); DiLiGenT-MV photos are 16-bit RGB")
+            head = png_header(p)
+            w, h = head.width, head.height
+            if head.bit_depth != 16 or head.color_type != 2:
+                raise FormatError(p, None, f"{head.bit_depth}-bit PNG with {head.planes} channel(s); DiLiGenT-MV photos "
+                                  "are 16-bit RGB")
             if size is None:
                 size = (w, h)
             elif (w, h) != size:

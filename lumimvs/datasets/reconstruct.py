@@ -245,7 +245,7 @@ def visible_gt_samples(obj: DiligentObject, mesh, samples: np.ndarray, min_views
 def evaluate(points_ply: str | Path, root: str | Path, name: str, taus=(1.0,), out_dir: str | Path | None = None,
              spacing: float | None = None) -> dict:
     """Metrics (fractions) of a point cloud against the object's ``mesh_Gt.ply`` at each tau (mm)."""
-    from lumimvs.evaluate.geometry import evaluate_points, sample_mesh_surface, write_error_ply
+    from lumimvs.evaluate.geometry import metrics_from_distances, point_distances, sample_mesh_surface, write_error_ply
     from lumimvs.io.ply import read_points_ply
 
     obj = open_object(root, name, check_photos=False)
@@ -257,10 +257,11 @@ def evaluate(points_ply: str | Path, root: str | Path, name: str, taus=(1.0,), o
     vis = visible_gt_samples(obj, mesh, surface)
     if not vis.any():
         raise LumimvsError(f"{obj.mesh_path}: no part of the mesh is seen by two cameras; do the mesh and the calibration match?")
-    m = evaluate_points(xyz, surface, taus, gt_visible=vis, gt_surface=surface)
+    d_rec, d_gt = point_distances(xyz, surface, gt_visible=vis)
+    m = metrics_from_distances(d_rec, d_gt, taus)
     m.update(points=str(points_ply), object=name, root=str(root), gt_visible_samples=int(vis.sum()), gt_spacing_mm=spacing)
     if out_dir is not None:
         out = Path(out_dir)
         write_json_atomic(out / "metrics.json", m)
-        write_error_ply(out / "errors.ply", xyz, surface, tau=taus[0])
+        write_error_ply(out / "errors.ply", xyz, tau=taus[0], distances=d_rec)
     return m

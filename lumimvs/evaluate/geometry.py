@@ -55,8 +55,13 @@ def sample_mesh_surface(vertices, faces, spacing: float, seed: int = 0) -> tuple
     return pts, n_f[f]
 
 
-def point_distances(points, gt_points, gt_visible=None) -> tuple[np.ndarray, np.ndarray]:
-    """``(d_rec (N,), d_gt (M_visible,))``: nearest-neighbour distances both ways."""
+def point_distances(points, gt_points, gt_visible=None, gt_surface=None, surface_tree: cKDTree | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """``(d_rec (N,), d_gt (M_visible,))``: nearest-neighbour distances both ways.
+
+    ``d_rec`` is measured to ``gt_surface`` if given (or to its prebuilt ``surface_tree``), else to
+    ``gt_points``; ``d_gt`` from the (visible) ``gt_points`` to the reconstruction.
+    """
     P = _points(points, "the reconstruction")
     G = _points(gt_points, "the ground-truth samples")
     if gt_visible is not None:
@@ -68,9 +73,39 @@ def point_distances(points, gt_points, gt_visible=None) -> tuple[np.ndarray, np.
             raise LumimvsError("evaluate: no ground-truth sample is visible")
     else:
         Gv = G
-    d_rec, _ = cKDTree(G).query(P, k=1)
+    if surface_tree is None:
+        surface_tree = cKDTree(G if gt_surface is None else _points(gt_surface, "the ground-truth surface"))
+    d_rec, _ = surface_tree.query(P, k=1)
     d_gt, _ = cKDTree(P).query(Gv, k=1)
     return d_rec, d_gt
+
+
+def _taus(taus) -> tuple[bool, list[float]]:
+    scalar = np.isscalar(taus)
+    tl = [float(taus)] if scalar else [float(t) for t in taus]
+    if not tl or any(t <= 0 for t in tl):
+        raise LumimvsError(f"evaluate: taus must be positive, got {tl}")
+    return scalar, tl
+
+
+def metrics_from_distances(d_rec: np.ndarray, d_gt: np.ndarray, taus: float | Sequence[float] = 1.0) -> dict:
+    """The metrics of ``evaluate_points`` from the distances of ``point_distances``."""
+    scalar, tl = _taus(taus)
+    acc = [float(np.mean(d_rec <= t)) for t in tl]
+    comp = [float(np.mean(d_gt <= t)) for t in tl]
+    f = [0.0 if a + c == 0 else 2 * a * c / (a + c) for a, c in zip(acc, comp)]
+    return {
+        "tau": tl[0] if scalar else tl,
+        "accuracy": acc[0] if scalar else acc,
+        "completeness": comp[0] if scalar else comp,
+        "fscore": f[0] if scalar else f,
+        "n_points": len(d_rec),
+        "n_gt": len(d_gt),
+        "mean_dist_rec_to_gt": float(d_rec.mean()),
+        "mean_dist_gt_to_rec": float(d_gt.mean()),
+        "chamfer": float(0.5 * (d_rec.mean() + d_gt.mean())),
+        "median_dist_rec_to_gt": float(np.median(d_rec)),
+    }
 
 
 def evaluate_points(points, gt_points, taus: float | Sequence[float] = 1.0, gt_visible=None, gt_surface=None) -> dict:
@@ -84,29 +119,8 @@ def evaluate_points(points, gt_points, taus: float | Sequence[float] = 1.0, gt_v
     "n_gt", "mean_dist_rec_to_gt", "mean_dist_gt_to_rec", "chamfer", "median_dist_rec_to_gt"}``;
     with a single (scalar) ``tau`` the per-tau entries are scalars.
     """
-    scalar = np.isscalar(taus)
-    tl = [float(taus)] if scalar else [float(t) for t in taus]
-    if not tl or any(t <= 0 for t in tl):
-        raise LumimvsError(f"evaluate: taus must be positive, got {tl}")
-    d_rec, d_gt = point_distances(points, gt_points, gt_visible)
-    if gt_surface is not None:
-        d_rec, _ = cKDTree(_points(gt_surface, "the ground-truth surface")).query(_points(points, "the reconstruction"), k=1)
-    acc = [float(np.mean(d_rec <= t)) for t in tl]
-    comp = [float(np.mean(d_gt <= t)) for t in tl]
-    f = [0.0 if a + c == 0 else 2 * a * c / (a + c) for a, c in zip(acc, comp)]
-    out = {
-        "tau": tl[0] if scalar else tl,
-        "accuracy": acc[0] if scalar else acc,
-        "completeness": comp[0] if scalar else comp,
-        "fscore": f[0] if scalar else f,
-        "n_points": len(d_rec),
-        "n_gt": len(d_gt),
-        "mean_dist_rec_to_gt": float(d_rec.mean()),
-        "mean_dist_gt_to_rec": float(d_gt.mean()),
-        "chamfer": float(0.5 * (d_rec.mean() + d_gt.mean())),
-        "median_dist_rec_to_gt": float(np.median(d_rec)),
-    }
-    return out
+    _taus(taus)  # bad taus fail before any tree is built
+    return metrics_from_distances(*point_distances(points, gt_points, gt_visible, gt_surface), taus)
 
 
 def error_colors(dist: np.ndarray, tau: float) -> np.ndarray:
@@ -117,33 +131,42 @@ def error_colors(dist: np.ndarray, tau: float) -> np.ndarray:
     return (np.stack([r, g, np.zeros_like(x)], -1) * 255).round().astype(np.uint8)
 
 
-def write_error_ply(path: str | Path, points, gt_points, tau: float = 1.0, normals=None) -> Path:
-    """A PLY of the reconstruction coloured by distance to the ground truth, with an ``error`` field."""
+def write_error_ply(path: str | Path, points, gt_points=None, tau: float = 1.0, normals=None,
+                    distances: np.ndarray | None = None) -> Path:
+    """A PLY of the reconstruction coloured by distance to the ground truth, with an ``error`` field
+    (``distances``, the ``d_rec`` of ``point_distances``, or measured to ``gt_points``)."""
     from lumimvs.io.ply import write_points_ply
 
     P = _points(points, "the reconstruction")
-    d, _ = cKDTree(_points(gt_points, "the ground-truth samples")).query(P, k=1)
+    if distances is None:
+        d, _ = cKDTree(_points(gt_points, "the ground-truth samples")).query(P, k=1)
+    else:
+        d = np.asarray(distances, np.float64)
+        if d.shape != (len(P),):
+            raise LumimvsError(f"evaluate: {len(d)} distances for {len(P)} points")
     return write_points_ply(path, P, normal=normals, color=error_colors(d, tau), extra={"error": d.astype(np.float32)})
 
 
 def write_histogram(path: str | Path, points, gt_points, taus: float | Sequence[float] = 1.0, gt_visible=None,
-                    title: str = "") -> Path:
-    """PNG with histograms of the distances both ways and the taus marked."""
+                    title: str = "", distances: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
+    """PNG with histograms of the distances both ways and the taus marked (``distances``: the
+    ``(d_rec, d_gt)`` of ``point_distances``, else measured here)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     tl = [float(taus)] if np.isscalar(taus) else [float(t) for t in taus]
-    d_rec, d_gt = point_distances(points, gt_points, gt_visible)
+    d_rec, d_gt = point_distances(points, gt_points, gt_visible) if distances is None else distances
     hi = max(3 * max(tl), float(np.percentile(np.concatenate([d_rec, d_gt]), 99)))
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     for ax, d, name in ((axes[0], d_rec, "reconstruction -> GT (accuracy)"),
                         (axes[1], d_gt, "GT -> reconstruction (completeness)")):
         ax.hist(np.minimum(d, hi), bins=60, range=(0, hi), color="#4477aa")
-        for t in tl:
+        for k, t in enumerate(tl):  # labels stepped down so that close taus do not overprint
             ax.axvline(t, color="#cc3311", lw=1)
-            ax.text(t, ax.get_ylim()[1] * 0.9, f" {100 * np.mean(d <= t):.1f}% <= {t:g}", color="#cc3311", fontsize=8)
+            ax.text(t, ax.get_ylim()[1] * (0.92 - 0.08 * k), f" {100 * np.mean(d <= t):.1f}% <= {t:g}", color="#cc3311",
+                    fontsize=8)
         ax.set_xlabel("distance (mm)")
         ax.set_title(name, fontsize=9)
     if title:

@@ -1,21 +1,59 @@
-"""Photos on disk: 8- and 16-bit PNG (grey or RGB, bit-exact through pypng) and float32 TIFF.
+"""Photos on disk: 8- and 16-bit PNG (grey or RGB, bit-exact through libpng) and float32 TIFF.
 
 In memory an image is ``(H, W)`` (grey) or ``(H, W, C)`` with C = 3 (RGB); PNGs keep their integer
-dtype (uint8 / uint16), TIFFs are float32. Pillow is not used for 16-bit RGB, which it cannot write.
+dtype (uint8 / uint16), TIFFs are float32. PNGs go through imagecodecs' libpng binding: Pillow
+cannot write 16-bit RGB, and the pure-Python pypng took 0.14 s to write and 0.04 s to read one
+512 x 375 16-bit RGB photo against 0.024 s and 0.012 s (a demo capture writes 552 of them).
 """
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
+from typing import NamedTuple
 
+import imagecodecs
 import numpy as np
-import png
 
 from lumimvs.errors import FormatError
 from lumimvs.io.files import atomic_path
 
 PNG_SUFFIXES = (".png",)
 TIFF_SUFFIXES = (".tif", ".tiff")
+PNG_LEVEL = 1
+"""zlib level of written PNGs: 1 writes 6x faster than 6 for files ~8 % larger (16-bit photos)."""
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_PLANES = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # colour type -> samples per pixel (3: palette indices)
+
+
+class PngHeader(NamedTuple):
+    width: int
+    height: int
+    bit_depth: int
+    color_type: int
+    """PNG colour type: 0 grey, 2 RGB, 3 palette, 4 grey + alpha, 6 RGB + alpha."""
+
+    @property
+    def planes(self) -> int:
+        return _PNG_PLANES[self.color_type]
+
+
+def png_header(path: str | Path) -> PngHeader:
+    """Size, bit depth and colour type from a PNG's IHDR chunk, without decoding the pixels."""
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(path, None, "no such file")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(33)
+    except OSError as e:
+        raise FormatError(path, None, f"not readable ({e})") from None
+    if len(head) < 33 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise FormatError(path, None, "not a readable PNG (no PNG signature and IHDR header)")
+    w, h, depth, ctype = struct.unpack(">IIBB", head[16:26])
+    if ctype not in _PNG_PLANES:
+        raise FormatError(path, None, f"not a readable PNG (colour type {ctype})")
+    return PngHeader(w, h, depth, ctype)
 
 
 def write_png(path: str | Path, image: np.ndarray) -> Path:
@@ -27,30 +65,27 @@ def write_png(path: str | Path, image: np.ndarray) -> Path:
         image = image[..., 0]
     if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
         raise ValueError(f"expected (H, W) or (H, W, 3), got shape {image.shape}")
-    h, w = image.shape[:2]
-    grey = image.ndim == 2
-    writer = png.Writer(width=w, height=h, greyscale=grey, bitdepth=8 * image.dtype.itemsize)
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        writer.write(f, image.reshape(h, -1))
+    data = imagecodecs.png_encode(np.ascontiguousarray(image), level=PNG_LEVEL)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_bytes(data)
     return Path(path)
 
 
 def read_png(path: str | Path) -> np.ndarray:
     """Read an 8- or 16-bit grey or RGB PNG exactly: uint8 / uint16 ``(H, W)`` or ``(H, W, 3)``."""
     path = Path(path)
-    try:
-        width, height, rows, info = png.Reader(filename=str(path)).read()
-        depth = info["bitdepth"]
-        dtype = np.uint16 if depth > 8 else np.uint8
-        data = np.vstack([np.asarray(r, dtype=dtype) for r in rows])
-    except (OSError, png.Error, ValueError) as e:
-        raise FormatError(path, None, f"not a readable PNG ({e})") from None
-    if info.get("alpha") or info.get("palette"):
+    head = png_header(path)
+    if head.color_type in (3, 4, 6):
         raise FormatError(path, None, "PNG with alpha or a palette is not a photo; save grey or RGB")
-    if depth not in (8, 16):
-        raise FormatError(path, None, f"{depth}-bit PNG; photos must be 8- or 16-bit")
-    planes = info["planes"]
-    return data.reshape(height, width) if planes == 1 else data.reshape(height, width, planes)
+    if head.bit_depth not in (8, 16):
+        raise FormatError(path, None, f"{head.bit_depth}-bit PNG; photos must be 8- or 16-bit")
+    try:
+        data = imagecodecs.png_decode(path.read_bytes())
+    except (OSError, imagecodecs.PngError, ValueError) as e:
+        raise FormatError(path, None, f"not a readable PNG ({e})") from None
+    if data.shape[:2] != (head.height, head.width):
+        raise FormatError(path, None, f"not a readable PNG (decoded {data.shape}, header {head.width} x {head.height})")
+    return data
 
 
 def write_tiff(path: str | Path, image: np.ndarray) -> Path:

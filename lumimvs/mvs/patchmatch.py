@@ -133,6 +133,9 @@ class PatchMatchConfig:
     """Iterations; one iteration = a red and a black checkerboard pass (COLMAP 5 sweeps)."""
     geom_consistency: bool = True
     """Run a geometric-consistency pass after the photometric pass (COLMAP True)."""
+    geom_num_iterations: int | None = None
+    """Iterations of the geometric pass, which starts from the photometric maps; None: ``num_iterations``
+    (as COLMAP)."""
     geom_consistency_regularizer: float = 0.3
     """Weight of the forward-backward reprojection error (pixels) in the geometric cost (COLMAP 0.3)."""
     geom_consistency_max_cost: float = 3.0
@@ -181,6 +184,8 @@ class PatchMatchConfig:
         if any(d < 1 or d % 2 == 0 for d in self.propagation_distances):
             raise LumimvsError("PatchMatchConfig: propagation_distances must be odd positive integers "
                                "(neighbours of the other checkerboard colour)")
+        if self.num_iterations < 0 or (self.geom_num_iterations is not None and self.geom_num_iterations < 0):
+            raise LumimvsError("PatchMatchConfig: num_iterations and geom_num_iterations must be >= 0")
         if self.top_k_views < 1 or self.num_source_views < 1:
             raise LumimvsError("PatchMatchConfig: num_source_views and top_k_views must be >= 1")
         if (self.depth_min is None) != (self.depth_max is None):
@@ -726,7 +731,10 @@ def run_patchmatch(images: Sequence[torch.Tensor], K, cams_from_object: Sequence
         if ctx.ref_mask is not None:  # pixels outside the mask carry no hypothesis (and propagate none)
             depth = torch.where(ctx.ref_mask, depth, torch.zeros_like(depth))
         cost = evaluate_maps(ctx, depth, normal)
-        for it in range(config.num_iterations):
+        n_iter = config.num_iterations
+        if source_depths is not None and config.geom_num_iterations is not None:
+            n_iter = config.geom_num_iterations
+        for it in range(n_iter):
             scale = 0.5 ** it
             for color in (0, 1):
                 propagate_step(ctx, depth, normal, cost, color)

@@ -40,3 +40,30 @@ def test_bad_files(tmp_path):
     with pytest.raises(FormatError, match="unknown image type"):
         (tmp_path / "x.jpg").write_bytes(b"")
         read_image(tmp_path / "x.jpg")
+
+
+def test_png_agrees_with_pypng_both_ways(tmp_path, rng):
+    # pypng, a pure-Python codec, is an independent reference for 16-bit RGB, which Pillow cannot write
+    png = pytest.importorskip("png")
+    img = rng.integers(0, 65536, size=(23, 31, 3), dtype=np.uint16)
+    write_image(tmp_path / "ours.png", img)
+    w, h, rows, info = png.Reader(filename=str(tmp_path / "ours.png")).read()
+    assert (w, h, info["bitdepth"], info["planes"]) == (31, 23, 16, 3)
+    np.testing.assert_array_equal(np.vstack([np.asarray(r, np.uint16) for r in rows]).reshape(23, 31, 3), img)
+    with open(tmp_path / "theirs.png", "wb") as f:
+        png.Writer(width=31, height=23, greyscale=False, bitdepth=16, compression=9).write(f, img.reshape(23, -1))
+    np.testing.assert_array_equal(read_image(tmp_path / "theirs.png"), img)
+
+
+def test_png_with_alpha_palette_or_cut_short_is_refused(tmp_path, rng):
+    from PIL import Image
+
+    Image.fromarray(rng.integers(0, 256, (8, 9, 4), dtype=np.uint8), "RGBA").save(tmp_path / "rgba.png")
+    Image.fromarray(rng.integers(0, 256, (8, 9, 3), dtype=np.uint8)).convert("P").save(tmp_path / "pal.png")
+    for name in ("rgba.png", "pal.png"):
+        with pytest.raises(FormatError, match=f"{name}.*alpha or a palette"):
+            read_image(tmp_path / name)
+    data = (write_image(tmp_path / "ok.png", rng.integers(0, 65536, (40, 40, 3), dtype=np.uint16))).read_bytes()
+    (tmp_path / "cut.png").write_bytes(data[: len(data) // 2])
+    with pytest.raises(FormatError, match="cut.png.*not a readable PNG"):
+        read_image(tmp_path / "cut.png")
