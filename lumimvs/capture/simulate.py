@@ -14,6 +14,7 @@ import dataclasses
 import json
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -162,6 +163,20 @@ def led_cells(rig: Rig, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
     return cell, centroids / counts[:, None]
 
 
+def _intersects_any(ray, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """``ray.intersects_any`` split over the numba threads: Embree releases the GIL (2 M rays: 1.25 s
+    on one thread, 0.52 s on two)."""
+    import numba
+
+    k = min(numba.get_num_threads(), max(1, len(origins) // 10_000))
+    if k <= 1:
+        return ray.intersects_any(origins, directions)
+    parts = np.array_split(np.arange(len(origins)), k)
+    with ThreadPoolExecutor(k) as ex:
+        hits = list(ex.map(lambda i: ray.intersects_any(origins[i[0]:i[-1] + 1], directions[i[0]:i[-1] + 1]), parts))
+    return np.concatenate(hits)
+
+
 def shadow_visibility(scene: Scene, points: np.ndarray, geo_normals: np.ndarray, targets: np.ndarray,
                       max_rays: int = 2_000_000) -> np.ndarray:
     """``(P, T)`` float32: 1 where the segment from each object-frame point to each target is free.
@@ -183,7 +198,7 @@ def shadow_visibility(scene: Scene, points: np.ndarray, geo_normals: np.ndarray,
             ro = np.repeat(o, T, axis=0)[idx]
             rd = d.reshape(-1, 3)[idx]
             # the object lies inside the LED box, so any hit along the ray is between point and LED
-            blocked = scene.mesh.ray.intersects_any(ro, rd)
+            blocked = _intersects_any(scene.mesh.ray, ro, rd)
             block = vis[s:s + step].reshape(-1)
             block[idx] = (~blocked).astype(np.float32)
             vis[s:s + step] = block.reshape(-1, T)
@@ -377,11 +392,7 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
     todo = [v for v in range(rig.turntable.num_views) if not (cap.view_dir(v) / DONE_MARKER).exists()]
     stats.update(views_rendered=len(todo), samples=0, render_seconds=0.0, n_leds=rig.n_leds, photos=len(names),
                  width=rig.camera.width, height=rig.camera.height)
-    for v in tqdm(todo, desc=f"simulate {scene.name}", unit="view", disable=not progress):
-        t0 = time.perf_counter()
-        r = render_view(scene, rig, cap.theta(v), W_photos, cfg)
-        stats["render_seconds"] += time.perf_counter() - t0
-        stats["samples"] += r.n_samples
+    def write_view(v: int, r: ViewRender) -> None:
         rng = np.random.default_rng([cfg.seed, v])
         vdir = cap.view_dir(v)
         vdir.mkdir(parents=True, exist_ok=True)
@@ -393,7 +404,23 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
         for fname, arr in (("depth.npy", r.depth), ("normal.npy", r.normal), ("mask.npy", r.mask)):
             with atomic_path(gdir / fname) as tmp:
                 np.save(tmp, arr)
-        write_text_atomic(vdir / DONE_MARKER, "")
+        write_text_atomic(vdir / DONE_MARKER, "")  # last: a killed run redoes this view
+
+    # a view's photos are exposed and written (~1 s, mostly libpng, which releases the GIL) while the
+    # next view renders; one view in flight bounds the memory. Measured on 4 views, alternating
+    # runs: 33.5 and 31.9 s against 34.4 and 34.5 s written in turn.
+    with ThreadPoolExecutor(1) as writer:
+        pending = None
+        for v in tqdm(todo, desc=f"simulate {scene.name}", unit="view", disable=not progress):
+            t0 = time.perf_counter()
+            r = render_view(scene, rig, cap.theta(v), W_photos, cfg)
+            stats["render_seconds"] += time.perf_counter() - t0
+            stats["samples"] += r.n_samples
+            if pending is not None:
+                pending.result()
+            pending = writer.submit(write_view, v, r)
+        if pending is not None:
+            pending.result()
 
     if overwrite or not (gt / "samples.ply").exists():
         with atomic_path(gt / "mesh.ply") as tmp:

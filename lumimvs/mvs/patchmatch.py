@@ -134,8 +134,9 @@ class PatchMatchConfig:
     geom_consistency: bool = True
     """Run a geometric-consistency pass after the photometric pass (COLMAP True)."""
     geom_num_iterations: int | None = None
-    """Iterations of the geometric pass, which starts from the photometric maps; None: ``num_iterations``
-    (as COLMAP)."""
+    """Iterations of the geometric pass, which starts from the photometric maps; None: ``lumimvs
+    reconstruct`` picks 2 for learned features and ``num_iterations`` (COLMAP) for photos
+    (``pipeline.resolve_patchmatch``, where the measurements are); here None means ``num_iterations``."""
     geom_consistency_regularizer: float = 0.3
     """Weight of the forward-backward reprojection error (pixels) in the geometric cost (COLMAP 0.3)."""
     geom_consistency_max_cost: float = 3.0

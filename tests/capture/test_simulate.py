@@ -175,3 +175,24 @@ def test_gt_samples_are_on_the_surface_and_seen_twice(small_capture):
     assert dist.max() < 0.6
     # the bottom of the blob faces away from the elevated camera in every view: no samples there
     assert pts[:, 2].min() > mesh.bounds[0, 2] + 2
+
+
+def test_threaded_shadow_rays_equal_one_call():
+    import numba
+
+    from lumimvs.capture.simulate import _intersects_any
+
+    rig = get_preset("lightstage-lite", scale=1 / 32)
+    scene = load_scene("concave-bowl", rig.working_volume)
+    rng = np.random.default_rng(0)
+    o = rng.normal(size=(200_000, 3)) * 20
+    d = rng.normal(size=(200_000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    one = scene.mesh.ray.intersects_any(o, d)
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+    try:
+        np.testing.assert_array_equal(_intersects_any(scene.mesh.ray, o, d), one)
+    finally:
+        numba.set_num_threads(before)
+    assert 0.05 < one.mean() < 0.95

@@ -21,3 +21,23 @@ def test_plane_recovered(normal):
     assert (rel < 0.005).mean() > 0.95, (rel < 0.005).mean()
     assert (ang < 5).mean() > 0.95, (ang < 5).mean()
     assert np.median(cost.numpy()) < 0.5
+
+
+def test_geometric_pass_runs_its_own_number_of_iterations():
+    W, H = 48, 32
+    K, cams, views = plane_scene((0.0, 0.0, 1.0), W, H)
+    images = [v[0] for v in views]
+    cfg = PatchMatchConfig(depth_min=300, depth_max=800, window_radius=2, filter=False, top_k_views=2, num_iterations=1)
+    photo = {v: run_patchmatch(images, K, cams, v, [s for s in range(5) if s != v], cfg) for v in range(5)}
+    depths = [photo[v].depth for v in range(5)]
+    init = (photo[0].depth, photo[0].normal)
+    # 0 geometric iterations: the photometric maps come back untouched (re-scored only)
+    none = run_patchmatch(images, K, cams, 0, [1, 2, 3, 4], PatchMatchConfig(**{**cfg.to_dict(), "geom_num_iterations": 0}),
+                          init=init, source_depths=depths)
+    np.testing.assert_array_equal(none.depth.numpy(), photo[0].depth.numpy())
+    # ... while the default (num_iterations) and an explicit 3 move hypotheses and only lower the cost
+    for n in (None, 3):
+        r = run_patchmatch(images, K, cams, 0, [1, 2, 3, 4], PatchMatchConfig(**{**cfg.to_dict(), "geom_num_iterations": n}),
+                           init=init, source_depths=depths)
+        assert not np.array_equal(r.depth.numpy(), photo[0].depth.numpy())
+        assert (r.cost <= none.cost + 1e-6).all()
