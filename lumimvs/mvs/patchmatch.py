@@ -511,6 +511,11 @@ def hypothesis_costs(ctx: _Context, y, x, depth, normal, active=None) -> torch.T
 
 
 # ----------------------------------------------------------------------------------- steps
+_SKIP_UNCHANGED = True
+"""Propagation tries only the neighbours whose plane changed in their last half-pass (the results
+are the same; the tests compare both)."""
+
+
 def checkerboard_pixels(ctx: _Context, color: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``(y, x)`` of the pixels of one checkerboard colour (``(x + y) % 2 == color``) inside the mask."""
     yy, xx = torch.meshgrid(torch.arange(ctx.H, device=ctx.device), torch.arange(ctx.W, device=ctx.device),
@@ -529,8 +534,14 @@ def propagation_neighbours(distances: Sequence[int]) -> list[tuple[int, int]]:
     return out
 
 
-def propagate_step(ctx: _Context, depth, normal, cost, color: int) -> None:
-    """One propagation half-pass, in place: pixels of ``color`` try their neighbours' planes."""
+def propagate_step(ctx: _Context, depth, normal, cost, color: int, changed: torch.Tensor | None = None) -> None:
+    """One propagation half-pass, in place: pixels of ``color`` try their neighbours' planes.
+
+    ``changed`` (optional ``(H, W)`` bool): the neighbours whose plane changed in their last
+    half-pass; only those are tried. From the second iteration on this changes nothing: a pixel
+    tried an unchanged neighbour's plane in its previous half-pass, and its cost can only have
+    fallen since.
+    """
     y, x = checkerboard_pixels(ctx, color)
     if y.numel() == 0:
         return
@@ -547,6 +558,8 @@ def propagate_step(ctx: _Context, depth, normal, cost, color: int) -> None:
         den = (nq * rp).sum(-1)
         dp = (nq * Xq).sum(-1) / torch.where(den < -1e-12, den, torch.full_like(den, -1.0))
         ok &= (den < -1e-12) & (dp >= ctx.dmin) & (dp <= ctx.dmax)
+        if changed is not None:
+            ok &= changed[nyc, nxc]
         cand_d.append(torch.where(ok, dp, torch.full_like(dp, 0.5 * (ctx.dmin + ctx.dmax))))
         cand_n.append(torch.where(ok[:, None], nq, -rp / rp.norm(dim=-1, keepdim=True)))
         cand_ok.append(ok)
@@ -735,11 +748,16 @@ def run_patchmatch(images: Sequence[torch.Tensor], K, cams_from_object: Sequence
         n_iter = config.num_iterations
         if source_depths is not None and config.geom_num_iterations is not None:
             n_iter = config.geom_num_iterations
+        changed = torch.ones((ctx.H, ctx.W), dtype=torch.bool, device=ctx.device)
         for it in range(n_iter):
             scale = 0.5 ** it
             for color in (0, 1):
-                propagate_step(ctx, depth, normal, cost, color)
+                y, x = checkerboard_pixels(ctx, color)
+                d_before, n_before = depth[y, x].clone(), normal[:, y, x].clone()
+                # (in the first iteration no pixel has tried its neighbours' planes yet)
+                propagate_step(ctx, depth, normal, cost, color, changed if _SKIP_UNCHANGED and it > 0 else None)
                 refine_step(ctx, depth, normal, cost, color, scale, gen)
+                changed[y, x] = (depth[y, x] != d_before) | (normal[:, y, x] != n_before).any(0)
         valid = torch.ones_like(depth, dtype=torch.bool)
         if ctx.ref_mask is not None:
             valid &= ctx.ref_mask

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import torch
 from mvs_scenes import plane_scene
 
 from lumimvs.mvs import PatchMatchConfig, run_patchmatch
@@ -41,3 +42,22 @@ def test_geometric_pass_runs_its_own_number_of_iterations():
                            init=init, source_depths=depths)
         assert not np.array_equal(r.depth.numpy(), photo[0].depth.numpy())
         assert (r.cost <= none.cost + 1e-6).all()
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_skipping_unchanged_neighbours_changes_nothing(monkeypatch, backend):
+    import lumimvs.mvs.patchmatch as pm
+
+    W, H = 40, 30
+    K, cams, views = plane_scene((0.3, -0.2, 1.0), W, H)
+    images = [v[0] for v in views]
+    cfg = PatchMatchConfig(depth_min=300, depth_max=800, window_radius=2, top_k_views=2, num_iterations=3, backend=backend)
+    runs = []
+    for skip in (True, False):
+        monkeypatch.setattr(pm, "_SKIP_UNCHANGED", skip)
+        photo = [run_patchmatch(images, K, cams, v, [s for s in range(5) if s != v], cfg, apply_filter=False) for v in range(5)]
+        geo = run_patchmatch(images, K, cams, 0, [1, 2, 3, 4], cfg, init=(photo[0].depth, photo[0].normal),
+                             source_depths=[r.depth for r in photo])
+        runs.append([photo[0].depth, photo[0].normal, photo[0].cost, geo.depth, geo.normal, geo.cost])
+    for a, b in zip(*runs):
+        assert torch.equal(a, b)
