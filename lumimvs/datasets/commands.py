@@ -147,13 +147,15 @@ def register(cli: click.Group) -> None:
     @click.option("--window-radius", type=click.IntRange(min=0), default=5, show_default=True)
     @click.option("--iterations", type=click.IntRange(min=1), default=5, show_default=True)
     @click.option("--source-views", type=click.IntRange(min=1), default=4, show_default=True)
+    @click.option("--top-k", "top_k", type=click.IntRange(min=1), default=2, show_default=True,
+                  help="Multi-view cost: mean of the best K source costs.")
     @click.option("--min-pixels", type=click.IntRange(min=1), default=None,
                   help="Fusion: pixels a point needs (min_num_pixels; default: lumimvs's fusion default).")
     @click.option("--device", default="auto", show_default=True)
     @click.option("--overwrite", is_flag=True, help="Redo every stage.")
     @click.option("--quiet", is_flag=True)
     def reconstruct(root, obj_name, out, method, model, pca_components, no_brightness_match, window_radius, iterations,
-                    source_views, min_pixels, device, overwrite, quiet):
+                    source_views, top_k, min_pixels, device, overwrite, quiet):
         """Photos -> images (features + PCA, or the mean photo) -> PatchMatch -> fusion -> OUT/points.ply."""
         from lumimvs.datasets.reconstruct import DiligentReconstructConfig, reconstruct as run_rec
         from lumimvs.mvs.fusion import FusionConfig
@@ -163,7 +165,7 @@ def register(cli: click.Group) -> None:
             method=method, model=model, pca_components=pca_components, device=device,
             match_brightness=not no_brightness_match,
             patchmatch=PatchMatchConfig(window_radius=window_radius, num_iterations=iterations,
-                                        num_source_views=source_views),
+                                        num_source_views=source_views, top_k_views=top_k),
             fusion=FusionConfig() if min_pixels is None else FusionConfig(min_num_pixels=min_pixels))
         ply = run_rec(cfg, root, obj_name, out, overwrite=overwrite, progress=not quiet)
         doc = json.loads((Path(out) / "reconstruct.json").read_text())

@@ -68,7 +68,9 @@ class DiligentReconstructConfig:
     """Scale the photos so that their median brightness is the training samples' (the model card's
     ``input_median``): the intensity-sensitive branch saw absolute values of a given range, real
     photos carry an unknown exposure. Off: the photos as read (in [0, 1] / intensity)."""
-    patchmatch: PatchMatchConfig = field(default_factory=PatchMatchConfig)
+    patchmatch: PatchMatchConfig = field(default_factory=lambda: PatchMatchConfig(num_source_views=4, top_k_views=2))
+    """PatchMatch options. 4 source views, best 2: the settings the DiLiGenT-MV results were measured
+    with (docs/results.md); the lightstage default of 6 / 3 is not measured on its 20 views."""
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
     def to_dict(self) -> dict:
