@@ -32,7 +32,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="small scale and few views (minutes)")
     ap.add_argument("--scenes", default=None, help="comma-separated subset of the built-in scenes")
-    ap.add_argument("--methods", default="features,fullon,albedo-normal")
+    ap.add_argument("--methods", default="features,fullon,albedo-normal",
+                    help="comma-separated; 'oracle' adds view-invariant texture from the ground truth (the stereo's ceiling)")
     ap.add_argument("--scale", type=float, default=0.125)
     ap.add_argument("--views", type=int, default=None, help="turntable views (default: the rig's, 24)")
     ap.add_argument("--noise", default=None, help="comma-separated sigmas of the robustness study (features only)")

@@ -27,6 +27,7 @@ from lumimvs.errors import LumimvsError
 from lumimvs.io.files import write_json_atomic, write_text_atomic
 
 METHODS = ("features", "fullon", "albedo-normal")
+FEATURE_METHODS = METHODS + ("oracle",)
 
 
 @dataclass
@@ -96,8 +97,8 @@ def run_scene(cfg: DemoConfig, capture_dir: Path, rec_root: Path, progress: bool
 
     out = {}
     for method in cfg.methods:
-        if method not in METHODS:
-            raise LumimvsError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
+        if method not in FEATURE_METHODS:  # the demo runs METHODS; the benchmarks may add the oracle
+            raise LumimvsError(f"unknown method {method!r}; use one of {', '.join(FEATURE_METHODS)}")
         rec = rec_root / (method + suffix)
         t0 = time.perf_counter()
         ply = reconstruct(_reconstruct_config(cfg, method), capture_dir, rec, overwrite=overwrite, progress=progress)

@@ -69,7 +69,7 @@ def resolve_patchmatch(pm: PatchMatchConfig, method: str) -> PatchMatchConfig:
     (the same in every view by construction) the window-mean term and a 2-iteration geometric
     pass; for photos (fullon, albedo-normal), whose values change with the view, COLMAP's: NCC only
     and as many geometric as photometric iterations."""
-    learned = method == "features"
+    learned = method in ("features", "oracle")  # both the same in every view
     if pm.mean_sigma is None:
         pm = dataclasses.replace(pm, mean_sigma=LEARNED_FEATURES_MEAN_SIGMA if learned else 0.0)
     if pm.geom_num_iterations is None and learned:

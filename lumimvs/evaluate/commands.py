@@ -16,7 +16,7 @@ def register(cli: click.Group) -> None:
 @click.command()
 @click.argument("capture", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Reconstruction folder.")
-@click.option("--method", type=click.Choice(["features", "fullon", "albedo-normal"]), default="features", show_default=True)
+@click.option("--method", type=click.Choice(["features", "fullon", "albedo-normal", "oracle"]), default="features", show_default=True)
 @click.option("--model", default=None, help="Model folder (features method).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--window-radius", type=int, default=None, help="PatchMatch window radius (COLMAP default 5).")
@@ -26,11 +26,16 @@ def register(cli: click.Group) -> None:
 @click.option("--mean-sigma", type=float, default=None,
               help="Window-mean term of the cost, relative to the image RMS; 0: NCC only (COLMAP). "
                    "Default: 0.5 for learned features, 0 for photos.")
+@click.option("--geom-iterations", type=click.IntRange(min=0), default=None,
+              help="Iterations of the geometric pass. Default: 2 for learned features, --iterations for photos.")
 @click.option("--no-geom", is_flag=True, help="Skip the geometric-consistency pass.")
 @click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
 def reconstruct(capture, out, method, model, device, window_radius, window_step, iterations, source_views, mean_sigma,
-                no_geom, overwrite):
-    """Capture -> features -> PatchMatch -> fusion: writes OUT/points.ply (object frame, mm)."""
+                geom_iterations, no_geom, overwrite):
+    """Capture -> features -> PatchMatch -> fusion: writes OUT/points.ply (object frame, mm).
+
+    --method oracle matches view-invariant texture made from a simulated capture's ground truth:
+    what the stereo itself reaches on the scene."""
     from lumimvs.features.transform import FeatureConfig
     from lumimvs.mvs.patchmatch import PatchMatchConfig
     from lumimvs.pipeline import ReconstructConfig, run
@@ -46,6 +51,8 @@ def reconstruct(capture, out, method, model, device, window_radius, window_step,
         pm["num_source_views"] = source_views
     if mean_sigma is not None:
         pm["mean_sigma"] = mean_sigma
+    if geom_iterations is not None:
+        pm["geom_num_iterations"] = geom_iterations
     if no_geom:
         pm["geom_consistency"] = False
     cfg = ReconstructConfig(features=FeatureConfig(method=method, model=model, device=device),

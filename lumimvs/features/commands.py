@@ -14,7 +14,7 @@ def register(cli: click.Group) -> None:
 @click.command()
 @click.argument("capture", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Reconstruction folder (features/ goes inside).")
-@click.option("--method", type=click.Choice(["features", "fullon", "albedo-normal"]), default="features", show_default=True)
+@click.option("--method", type=click.Choice(["features", "fullon", "albedo-normal", "oracle"]), default="features", show_default=True)
 @click.option("--model", default=None, help="Model folder (features method).")
 @click.option("--pca", "pca_components", type=int, default=4, show_default=True, help="PCA channels kept.")
 @click.option("--batch", type=int, default=16384, show_default=True, help="Pixels per network pass.")

@@ -37,7 +37,7 @@ from lumimvs.features.pca import PCA, fit_pca
 from lumimvs.io.files import atomic_path, check_same_settings, write_json_atomic
 from lumimvs.io.images import write_png
 
-METHODS = ("features", "fullon", "albedo-normal")
+METHODS = ("features", "fullon", "albedo-normal", "oracle")
 
 
 @dataclass
@@ -45,7 +45,8 @@ class FeatureConfig:
     """How to turn a capture into feature maps."""
 
     method: str = "features"
-    """``features`` (learned transform + PCA), ``fullon`` or ``albedo-normal`` (baselines)."""
+    """``features`` (learned transform + PCA), ``fullon`` or ``albedo-normal`` (baselines), or
+    ``oracle`` (view-invariant texture from a simulated capture's ground truth: the stereo's ceiling)."""
     model: str | None = None
     """Model folder for ``features`` (``None`` / ``"default"``: the shipped model)."""
     pca_components: int = 4
@@ -167,10 +168,12 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
     else:
         from lumimvs.baselines.albedo_normal import albedo_normal_image
         from lumimvs.baselines.fullon import fullon_image
+        from lumimvs.baselines.oracle import oracle_image
 
+        image = {"fullon": lambda v: fullon_image(capture, v), "oracle": lambda v: oracle_image(capture, v),
+                 "albedo-normal": lambda v: albedo_normal_image(capture, v, masks[v])}[cfg.method]
         for v in tqdm(range(V), desc=cfg.method, unit="view", disable=not progress):
-            img = fullon_image(capture, v) if cfg.method == "fullon" else albedo_normal_image(capture, v, masks[v])
-            per_view.append(img[masks[v]])
+            per_view.append(image(v)[masks[v]])
         if per_view[0].shape[1] > cfg.pca_components:
             pca = fit_pca(np.concatenate(per_view), cfg.pca_components, seed=cfg.seed)
             per_view = [pca.transform(f) for f in per_view]
