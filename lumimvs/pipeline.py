@@ -55,26 +55,14 @@ LEARNED_FEATURES_MEAN_SIGMA = 0.5
 its docstring and in docs/results.md)."""
 
 
-LEARNED_FEATURES_GEOM_ITERATIONS = 2
-"""``PatchMatchConfig.geom_num_iterations`` for learned features. Their photometric maps are already
-accurate, so the geometric pass converges in 2 iterations, at 0.4 x the time of COLMAP's 5.
-Measured from the same photometric maps (512 x 375, 24 views), accuracy / completeness at 1 mm:
-glossy-blob 94.3 / 88.7 % with 5, 94.9 / 88.3 % with 2 (1: 94.7 / 88.0 %); concave-bowl 90.2 /
-52.8 % with 5, 92.1 / 52.4 % with 2. The photos' noisier maps keep COLMAP's 5: with 2, fullon fell
-from 16.2 / 4.3 % to 14.8 / 3.5 % and albedo-normal from 30.1 / 13.8 % to 29.8 / 12.9 %."""
-
-
 def resolve_patchmatch(pm: PatchMatchConfig, method: str) -> PatchMatchConfig:
-    """``pm`` with the per-method defaults filled in where they are None: for learned features
-    (the same in every view by construction) the window-mean term and a 2-iteration geometric
-    pass; for photos (fullon, albedo-normal), whose values change with the view, COLMAP's: NCC only
-    and as many geometric as photometric iterations."""
-    learned = method in ("features", "oracle")  # both the same in every view
-    if pm.mean_sigma is None:
-        pm = dataclasses.replace(pm, mean_sigma=LEARNED_FEATURES_MEAN_SIGMA if learned else 0.0)
-    if pm.geom_num_iterations is None and learned:
-        pm = dataclasses.replace(pm, geom_num_iterations=LEARNED_FEATURES_GEOM_ITERATIONS)
-    return pm
+    """``pm`` with ``mean_sigma=None`` resolved for the feature ``method``: the window-mean term for
+    learned features and the oracle (the same in every view by construction), NCC only for photos
+    (fullon, albedo-normal), whose values change with the view."""
+    if pm.mean_sigma is not None:
+        return pm
+    learned = method in ("features", "oracle")
+    return dataclasses.replace(pm, mean_sigma=LEARNED_FEATURES_MEAN_SIGMA if learned else 0.0)
 
 
 def cams_from_object(capture) -> list[np.ndarray]:

@@ -27,7 +27,8 @@ def register(cli: click.Group) -> None:
               help="Window-mean term of the cost, relative to the image RMS; 0: NCC only (COLMAP). "
                    "Default: 0.5 for learned features, 0 for photos.")
 @click.option("--geom-iterations", type=click.IntRange(min=0), default=None,
-              help="Iterations of the geometric pass. Default: 2 for learned features, --iterations for photos.")
+              help="Iterations of the geometric pass (default: --iterations, as COLMAP); 2 takes 0.4 x the time "
+                   "for ~0.5 points of completeness (docs/results.md).")
 @click.option("--no-geom", is_flag=True, help="Skip the geometric-consistency pass.")
 @click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
 def reconstruct(capture, out, method, model, device, window_radius, window_step, iterations, source_views, mean_sigma,

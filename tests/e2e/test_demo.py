@@ -5,7 +5,7 @@ import json
 
 from lumimvs.cli import main
 from lumimvs.demo import DemoConfig, run_demo
-from lumimvs.pipeline import LEARNED_FEATURES_GEOM_ITERATIONS, LEARNED_FEATURES_MEAN_SIGMA
+from lumimvs.pipeline import LEARNED_FEATURES_MEAN_SIGMA
 
 
 def test_tiny_demo(tmp_path, capsys):
@@ -27,8 +27,6 @@ def test_tiny_demo(tmp_path, capsys):
     # the window-mean term is on for the learned features and off (NCC, as COLMAP) for photos
     used = {m: json.loads((tmp_path / "demo" / m / "reconstruct.json").read_text())["patchmatch"]["mean_sigma"] for m in r}
     assert used == {"features": LEARNED_FEATURES_MEAN_SIGMA, "fullon": 0.0, "albedo-normal": 0.0}
-    geom = {m: json.loads((tmp_path / "demo" / m / "reconstruct.json").read_text())["patchmatch"]["geom_num_iterations"] for m in r}
-    assert geom == {"features": LEARNED_FEATURES_GEOM_ITERATIONS, "fullon": None, "albedo-normal": None}
     # a rerun resumes everything (no re-simulation, no re-matching) and reports the same numbers
     run_demo(tmp_path / "demo", cfg, progress=False)
     assert json.loads(report.read_text().strip().splitlines()[-1]) == last
