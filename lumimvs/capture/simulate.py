@@ -171,10 +171,9 @@ def _intersects_any(ray, origins: np.ndarray, directions: np.ndarray) -> np.ndar
     k = min(numba.get_num_threads(), max(1, len(origins) // 10_000))
     if k <= 1:
         return ray.intersects_any(origins, directions)
-    parts = np.array_split(np.arange(len(origins)), k)
     with ThreadPoolExecutor(k) as ex:
-        hits = list(ex.map(lambda i: ray.intersects_any(origins[i[0]:i[-1] + 1], directions[i[0]:i[-1] + 1]), parts))
-    return np.concatenate(hits)
+        hits = ex.map(ray.intersects_any, np.array_split(origins, k), np.array_split(directions, k))
+        return np.concatenate(list(hits))
 
 
 def shadow_visibility(scene: Scene, points: np.ndarray, geo_normals: np.ndarray, targets: np.ndarray,
