@@ -55,12 +55,11 @@ def sample_mesh_surface(vertices, faces, spacing: float, seed: int = 0) -> tuple
     return pts, n_f[f]
 
 
-def point_distances(points, gt_points, gt_visible=None, gt_surface=None, surface_tree: cKDTree | None = None
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def point_distances(points, gt_points, gt_visible=None, gt_surface=None) -> tuple[np.ndarray, np.ndarray]:
     """``(d_rec (N,), d_gt (M_visible,))``: nearest-neighbour distances both ways.
 
-    ``d_rec`` is measured to ``gt_surface`` if given (or to its prebuilt ``surface_tree``), else to
-    ``gt_points``; ``d_gt`` from the (visible) ``gt_points`` to the reconstruction.
+    ``d_rec`` is measured to ``gt_surface`` if given, else to ``gt_points``; ``d_gt`` from the
+    (visible) ``gt_points`` to the reconstruction.
     """
     P = _points(points, "the reconstruction")
     G = _points(gt_points, "the ground-truth samples")
@@ -73,9 +72,7 @@ def point_distances(points, gt_points, gt_visible=None, gt_surface=None, surface
             raise LumimvsError("evaluate: no ground-truth sample is visible")
     else:
         Gv = G
-    if surface_tree is None:
-        surface_tree = cKDTree(G if gt_surface is None else _points(gt_surface, "the ground-truth surface"))
-    d_rec, _ = surface_tree.query(P, k=1)
+    d_rec, _ = cKDTree(G if gt_surface is None else _points(gt_surface, "the ground-truth surface")).query(P, k=1)
     d_gt, _ = cKDTree(P).query(Gv, k=1)
     return d_rec, d_gt
 
