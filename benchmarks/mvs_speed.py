@@ -109,37 +109,38 @@ def main(argv=None):
     cfg = PatchMatchConfig(backend=args.backend)
     from lumimvs.mvs import select_source_views
 
-    src4 = select_source_views(cams, 0, 4)
+    S0 = cfg.num_source_views  # the default, as the pipeline runs
+    src0 = select_source_views(cams, 0, S0)
     mask = block_mask(shape, bh, bw, dev)
-    warm_up(K, cams, imgs, depths, shape, cfg, src4)
+    warm_up(K, cams, imgs, depths, shape, cfg, src0)
     # the headline: whole views of the object (its mask, as the pipeline runs them)
     full_views = [0] if args.quick else [0, 12]
     t_full = []
     for v in full_views:
         obj = depths[v] > 0
-        t_full.append(time_view(K, cams, imgs, depths, obj, cfg, select_source_views(cams, v, 4), ref=v))
+        t_full.append(time_view(K, cams, imgs, depths, obj, cfg, select_source_views(cams, v, S0), ref=v))
     per_view = float(np.mean(t_full))
     obj_px = int((depths[0] > 0).sum())
-    rows = [{"what": f"C=4, 4 sources, whole view {v} ({int((depths[v] > 0).sum())} object px)", "s": f"{tv:.2f}",
+    rows = [{"what": f"C=4, {S0} sources, whole view {v} ({int((depths[v] > 0).sum())} object px)", "s": f"{tv:.2f}",
              "s / 1k px": f"{1000 * tv / int((depths[v] > 0).sum()):.2f}"} for v, tv in zip(full_views, t_full)]
-    t = time_view(K, cams, imgs, depths, mask, cfg, src4)
+    t = time_view(K, cams, imgs, depths, mask, cfg, src0)
     px = bh * bw
     frame_per_view = t * H * W / px
-    rows.append({"what": f"C=4, 4 sources, {px} px block", "s": f"{t:.2f}", "s / 1k px": f"{1000 * t / px:.2f}"})
+    rows.append({"what": f"C=4, {S0} sources, {px} px block", "s": f"{t:.2f}", "s / 1k px": f"{1000 * t / px:.2f}"})
 
     def exponent(xs, ts):
         return float(np.polyfit(np.log(xs), np.log(ts), 1)[0])
 
     # pixels
-    t2 = time_view(K, cams, imgs, depths, block_mask(shape, 2 * bh, bw, dev), cfg, src4)
+    t2 = time_view(K, cams, imgs, depths, block_mask(shape, 2 * bh, bw, dev), cfg, src0)
     e_px = exponent([px, 2 * px], [t, t2])
-    rows.append({"what": f"C=4, 4 sources, {2 * px} px block", "s": f"{t2:.2f}", "s / 1k px": f"{500 * t2 / px:.2f}"})
+    rows.append({"what": f"C=4, {S0} sources, {2 * px} px block", "s": f"{t2:.2f}", "s / 1k px": f"{500 * t2 / px:.2f}"})
     # channels
     tc = {4: t}
     for C in (1, 8):
         Kc, cc, ic, dc, _ = scene(C, dev)
-        tc[C] = time_view(Kc, cc, ic, dc, mask, cfg, src4)
-        rows.append({"what": f"C={C}, 4 sources, {px} px block", "s": f"{tc[C]:.2f}", "s / 1k px": f"{1000 * tc[C] / px:.2f}"})
+        tc[C] = time_view(Kc, cc, ic, dc, mask, cfg, src0)
+        rows.append({"what": f"C={C}, {S0} sources, {px} px block", "s": f"{tc[C]:.2f}", "s / 1k px": f"{1000 * tc[C] / px:.2f}"})
     e_c = exponent(sorted(tc), [tc[c] for c in sorted(tc)])
     # sources
     ts = {4: t}
@@ -150,17 +151,17 @@ def main(argv=None):
     e_s = exponent(sorted(ts), [ts[s] for s in sorted(ts)])
     # COLMAP's dense window (step 1) and the other thread count, same run
     cs1 = PatchMatchConfig(window_step=1, backend=args.backend)
-    t_step1 = time_view(K, cams, imgs, depths, mask, cs1, src4)
-    rows.append({"what": f"C=4, 4 sources, window_step 1 (COLMAP), {px} px block", "s": f"{t_step1:.2f}",
+    t_step1 = time_view(K, cams, imgs, depths, mask, cs1, src0)
+    rows.append({"what": f"C=4, {S0} sources, window_step 1 (COLMAP), {px} px block", "s": f"{t_step1:.2f}",
                  "s / 1k px": f"{1000 * t_step1 / px:.2f}"})
     n_threads = torch.get_num_threads()
     other = 1 if n_threads > 1 else min(2, os.cpu_count() or 1)
     t_other = None
     if other != n_threads:
         torch.set_num_threads(other)
-        t_other = time_view(K, cams, imgs, depths, mask, cfg, src4)
+        t_other = time_view(K, cams, imgs, depths, mask, cfg, src0)
         torch.set_num_threads(n_threads)
-        rows.append({"what": f"C=4, 4 sources, {other} thread(s), {px} px block", "s": f"{t_other:.2f}",
+        rows.append({"what": f"C=4, {S0} sources, {other} thread(s), {px} px block", "s": f"{t_other:.2f}",
                      "s / 1k px": f"{1000 * t_other / px:.2f}"})
     # backends: the first row with both (CPU), same run, same machine state
     comparison = None
@@ -168,8 +169,8 @@ def main(argv=None):
         tb = {}
         for be in ("torch", "numba"):
             cb = PatchMatchConfig(backend=be)
-            warm_up(K, cams, imgs, depths, shape, cb, src4)
-            tb[be] = time_view(K, cams, imgs, depths, mask, cb, src4)
+            warm_up(K, cams, imgs, depths, shape, cb, src0)
+            tb[be] = time_view(K, cams, imgs, depths, mask, cb, src0)
         comparison = {"torch_s": tb["torch"], "numba_s": tb["numba"], "ratio_numba_over_torch": tb["numba"] / tb["torch"],
                       "torch_seconds_per_view": tb["torch"] * H * W / px, "numba_seconds_per_view": tb["numba"] * H * W / px}
     backend = cfg.backend if cfg.backend != "auto" else ("numba" if dev == "cpu" else "torch")
