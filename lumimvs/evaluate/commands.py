@@ -41,19 +41,9 @@ def reconstruct(capture, out, method, model, device, window_radius, window_step,
     from lumimvs.mvs.patchmatch import PatchMatchConfig
     from lumimvs.pipeline import ReconstructConfig, run
 
-    pm = {}
-    if window_radius is not None:
-        pm["window_radius"] = window_radius
-    if window_step is not None:
-        pm["window_step"] = window_step
-    if iterations is not None:
-        pm["num_iterations"] = iterations
-    if source_views is not None:
-        pm["num_source_views"] = source_views
-    if mean_sigma is not None:
-        pm["mean_sigma"] = mean_sigma
-    if geom_iterations is not None:
-        pm["geom_num_iterations"] = geom_iterations
+    given = {"window_radius": window_radius, "window_step": window_step, "num_iterations": iterations,
+             "num_source_views": source_views, "mean_sigma": mean_sigma, "geom_num_iterations": geom_iterations}
+    pm = {k: v for k, v in given.items() if v is not None}  # the rest: PatchMatchConfig's defaults
     if no_geom:
         pm["geom_consistency"] = False
     cfg = ReconstructConfig(features=FeatureConfig(method=method, model=model, device=device),
