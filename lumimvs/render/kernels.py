@@ -123,3 +123,19 @@ def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, cam, lx, ly, lz, lnx
             else:
                 for l in range(n_led):
                     out[p, c, l] = (kd * dif[l] + spe[l]) * vis[p, l if vis_cell.shape[0] == 0 else vis_cell[l]]
+
+
+
+@nb.njit(fastmath=_FASTMATH, cache=True)
+def hide_cap_kernel(x, a, c, rows, lx, ly, lz, out):
+    """Zero ``out[rows[p], l]`` where the unit direction ``d`` from world point ``x[p]`` to LED ``l``
+    has ``d . a[p] > c[p]`` (``a`` a world-frame unit axis). Float32; ``out (R, L)`` in place."""
+    zero = np.float32(0.0)
+    for p in range(x.shape[0]):
+        px, py, pz = x[p, 0], x[p, 1], x[p, 2]
+        ax, ay, az, cp = a[p, 0], a[p, 1], a[p, 2], c[p]
+        row = out[rows[p]]
+        for l in range(lx.shape[0]):
+            dx, dy, dz = lx[l] - px, ly[l] - py, lz[l] - pz
+            if dx * ax + dy * ay + dz * az > cp * math.sqrt(dx * dx + dy * dy + dz * dz):
+                row[l] = zero

@@ -5,6 +5,13 @@ uniform on the sphere, tangent angle U[0, pi) around the normal, alpha_x and alp
 in [0.006, 0.5] with pairs where both exceed 0.35 rejected, rho_d U[0, 1], rho_s U[0, 10], and two
 turntable angles at which the point faces the camera (n . w_o > 0). Everything is drawn from one
 ``numpy.random.Generator``, so a seed gives the same batch on every machine.
+
+Optionally (``SamplingConfig.occlusion``) a share of the points is self-shadowed: a random occluder
+fixed in the object frame hides the LEDs in a spherical cap of directions in both views of the
+pair, as the rim of a bowl or a neighbouring part of an object does. The turntable turns the
+occluder with the object, so each view loses a different set of LEDs; the paper's generator has
+no occlusion, and a network trained without it does not match points in concavities (measured on
+the built-in concave bowl, ``docs/results.md``).
 """
 
 from __future__ import annotations
@@ -13,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lumimvs.render.lumitexel import render_lumitexels
+from lumimvs.render.kernels import hide_cap_kernel
+from lumimvs.render.lumitexel import _rig_cache, render_lumitexels
 from lumimvs.render.points import SurfacePoints
 from lumimvs.rig.rig import Rig
 from lumimvs.rig.turntable import rotation_z
@@ -35,6 +43,14 @@ class SamplingConfig:
     """Min and max corner (mm, object frame) of the positions; ``None`` uses the rig's."""
     angle_candidates: int = 16
     """Turntable angles tried per point before the point itself is redrawn."""
+    occlusion: float = 0.0
+    """Share of the points given a random occluder (0 = none, the paper's generator): the LEDs whose
+    object-frame direction ``d`` from the point lies in the cap ``d . a > c`` (``a`` uniform on the
+    sphere, ``c`` uniform in ``occluder_offset_range``) are dark in both lumitexels of the pair.
+    Caps that would hide the camera in either view are redrawn."""
+    occluder_offset_range: tuple[float, float] = (-0.8, 0.8)
+    """Range of the cap offset ``c``: -0.8 leaves only a narrow cone of sky (the bottom of a deep
+    bowl), 0.8 hides a small cap (a nearby bump)."""
     noise_sigma: float = 0.0
     """Multiplicative noise N(1, sigma) on every lumitexel entry (0 = none). The network's own
     measurement noise is applied by its pattern layer; this one is for robustness studies."""
@@ -49,12 +65,17 @@ class TrainingBatch:
         theta: ``(k, 2)`` float64 turntable angles, radians.
         view_spec: ``(k, 2, 2)`` float32 ``[cos theta, sin theta]`` (the network's view input).
         points: the object-frame points and materials.
+        occluder_axis, occluder_offset: ``(k, 3)`` and ``(k,)``, the cap ``d . axis > offset`` of
+            object-frame LED directions hidden at each point (offset 2: none); ``None`` when the
+            sampling has no occlusion.
     """
 
     lumitexels: np.ndarray
     theta: np.ndarray
     view_spec: np.ndarray
     points: SurfacePoints
+    occluder_axis: np.ndarray | None = None
+    occluder_offset: np.ndarray | None = None
 
 
 def _orthonormal_tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -88,6 +109,67 @@ def sample_points(rng: np.random.Generator, k: int, rig: Rig, cfg: SamplingConfi
         rho_d=rng.uniform(*cfg.rho_d_range, size=k), rho_s=rng.uniform(*cfg.rho_s_range, size=k),
         alpha_x=alpha[:, 0], alpha_y=alpha[:, 1],
     )
+
+
+def led_directions_object_frame(points: SurfacePoints, theta: np.ndarray, rig: Rig) -> np.ndarray:
+    """``(P, L, 3)`` unit directions from each point to every LED, in the object frame, with the
+    object turned by ``theta (P,)``. The slow, obvious definition (tests compare ``occluder_visibility`` with it)."""
+    R = rotation_z(np.asarray(theta, dtype=np.float64))              # (P, 3, 3) object -> world
+    world = np.einsum("pij,pj->pi", R, points.position)
+    d = rig.leds.positions[None] - world[:, None]                      # (P, L, 3) world
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    return np.einsum("pji,plj->pli", R, d)                             # R^T d
+
+
+def occluder_visibility(points: SurfacePoints, theta: np.ndarray, rig: Rig, axis: np.ndarray,
+                        offset: np.ndarray) -> np.ndarray:
+    """``(P, L)`` float32: 0 where the LED's object-frame direction ``d`` from the point satisfies
+    ``d . axis > offset``, else 1. ``axis (P, 3)`` unit, object frame; ``offset (P,)``; the object is
+    turned by ``theta (P,)``. ``led_directions_object_frame`` is the slow definition it is tested against."""
+    out = np.ones((len(points), rig.n_leds), np.float32)
+    _hide_cap(out, np.arange(len(points)), points.position, np.asarray(theta, dtype=np.float64), axis, offset, rig)
+    return out
+
+
+def _hide_cap(out, rows, position, theta, axis, offset, rig) -> None:
+    """Zero the LEDs of ``out[rows[p]]`` hidden by cap ``p``: computed in the world frame
+    (``d_w . (R a) > c``) by a numba kernel, in place."""
+    R = rotation_z(theta)
+    x = np.einsum("pij,pj->pi", R, position).astype(np.float32)
+    a = np.einsum("pij,pj->pi", R, axis).astype(np.float32)
+    soa, *_ = _rig_cache.get(rig)
+    hide_cap_kernel(x, a, np.ascontiguousarray(offset, np.float32), np.ascontiguousarray(rows, np.int64),
+                    soa["px"], soa["py"], soa["pz"], out)
+
+
+def random_occluders(rng: np.random.Generator, camera_dirs: np.ndarray, share: float,
+                     offset_range: tuple[float, float] = (-0.8, 0.8), tries: int = 16):
+    """Random caps ``d . axis > offset`` for a ``share`` of ``P`` points, none hiding the camera.
+
+    Args:
+        camera_dirs: ``(P, V, 3)`` unit object-frame directions from each point to the camera in
+            each of its views.
+
+    Returns:
+        ``axis (P, 3)``, ``offset (P,)`` and ``occluded (P,)`` bool. A point whose caps all hid
+        the camera after ``tries`` draws is left unoccluded.
+    """
+    P = len(camera_dirs)
+    occluded = rng.random(P) < share
+    axis = np.zeros((P, 3))
+    offset = np.full(P, 2.0)  # > 1: hides nothing
+    todo = np.flatnonzero(occluded)
+    for _ in range(tries):
+        if not len(todo):
+            break
+        a = rng.normal(size=(len(todo), 3))
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        c = rng.uniform(*offset_range, size=len(todo))
+        ok = np.all(np.einsum("pvi,pi->pv", camera_dirs[todo], a) <= c[:, None], axis=1)
+        axis[todo[ok]], offset[todo[ok]] = a[ok], c[ok]
+        todo = todo[~ok]
+    occluded[todo] = False
+    return axis, offset, occluded
 
 
 def facing_camera(points: SurfacePoints, theta: np.ndarray, camera_center: np.ndarray) -> np.ndarray:
@@ -126,10 +208,29 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
     if lum.ndim == 3:
         lum = lum[:, 0]
     lum = np.stack([lum[:k], lum[k:]], axis=1)
+    occluder = (None, None)
+    if cfg.occlusion > 0:
+        occluder = _occlude(lum, points, theta, rig, rng, cfg)
     if cfg.noise_sigma > 0:
         lum = lum * rng.normal(1.0, cfg.noise_sigma, size=lum.shape).astype(np.float32)
     view_spec = np.stack([np.cos(theta), np.sin(theta)], -1).astype(np.float32)
-    return TrainingBatch(lum, theta, view_spec, points)
+    return TrainingBatch(lum, theta, view_spec, points, *occluder)
+
+
+def _occlude(lum, points, theta, rig, rng, cfg):
+    """Apply a random occluder to both views of a ``cfg.occlusion`` share of the points of ``lum (k, 2, L)``,
+    in place; returns the caps' ``axis (k, 3)`` and ``offset (k,)``."""
+    R = rotation_z(theta)                                               # (k, 2, 3, 3)
+    world = np.einsum("kvij,kj->kvi", R, points.position)
+    to_cam = rig.camera.center - world
+    to_cam /= np.linalg.norm(to_cam, axis=-1, keepdims=True)
+    cam_obj = np.einsum("kvji,kvj->kvi", R, to_cam)                     # R^T: object frame
+    axis, offset, occluded = random_occluders(rng, cam_obj, cfg.occlusion, cfg.occluder_offset_range)
+    idx = np.repeat(np.flatnonzero(occluded), 2)                        # both views of each occluded point
+    views = np.tile([0, 1], len(idx) // 2)
+    _hide_cap(lum.reshape(-1, lum.shape[-1]), 2 * idx + views, points.position[idx], theta[idx, views],
+              axis[idx], offset[idx], rig)
+    return axis, offset
 
 
 def _concat(parts: list[SurfacePoints]) -> SurfacePoints:

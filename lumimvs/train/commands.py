@@ -59,6 +59,10 @@ def register(cli: click.Group) -> None:
     @click.option("--m-insensitive", type=click.IntRange(min=0), default=None, help="Measurements of the insensitive branch (default 5).")
     @click.option("--branch", type=click.Choice(["both", "sensitive", "insensitive"]), default=None,
                   help="Train a single-branch model (Table-1 ablation); default both.")
+    @click.option("--occlusion", type=click.FloatRange(0, 1), default=None,
+                  help="Share of training points self-shadowed by a random occluder (default 0, the paper's generator).")
+    @click.option("--init", "init_model", metavar="MODEL", default=None,
+                  help="Fine-tune: start from this model folder (or 'default'); --steps then all go to the joint phase.")
     @click.option("--seed", type=click.IntRange(min=0), default=None, help="Seed (default 0).")
     @click.option("--device", default=None, help="auto (default), cpu or cuda[:N].")
     @click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads (default: PyTorch's).")
@@ -69,7 +73,7 @@ def register(cli: click.Group) -> None:
     @click.option("--overwrite", is_flag=True, help="Delete the run in --out and start over.")
     @click.option("--quiet", is_flag=True, help="No progress bar.")
     def train(rig_spec, out, steps, steps_sensitive, steps_insensitive, steps_joint, k, lr, lam, m_sensitive,
-              m_insensitive, branch, seed, device, threads, checkpoint_every, log_every, eval_batches, resume,
+              m_insensitive, branch, occlusion, init_model, seed, device, threads, checkpoint_every, log_every, eval_batches, resume,
               overwrite, quiet):
         """Train the photometric feature transform for a rig (pre-train each branch, then jointly).
 
@@ -95,10 +99,13 @@ def register(cli: click.Group) -> None:
         if not resume and branch in ("sensitive", "insensitive"):
             net.setdefault("m_insensitive" if branch == "sensitive" else "m_sensitive", 0)
         d["network"] = net or None
+        if init_model is not None:
+            d["init"] = init_model
         if steps is not None:
-            d.update(split_steps(steps, net.get("branch", "both")))
+            d.update(split_steps(steps, net.get("branch", "both")) if d.get("init") is None
+                     else {"steps_sensitive": 0, "steps_insensitive": 0, "steps_joint": steps})
         for key, val in (("steps_sensitive", steps_sensitive), ("steps_insensitive", steps_insensitive),
-                         ("steps_joint", steps_joint), ("k", k), ("lr", lr), ("lam", lam), ("seed", seed),
+                         ("steps_joint", steps_joint), ("k", k), ("lr", lr), ("lam", lam), ("occlusion", occlusion), ("seed", seed),
                          ("device", device), ("threads", threads), ("checkpoint_every", checkpoint_every),
                          ("log_every", log_every), ("eval_batches", eval_batches)):
             if val is not None:
@@ -129,24 +136,29 @@ def register(cli: click.Group) -> None:
     @click.option("--branch", type=click.Choice(["sensitive", "insensitive", "both"]), default=None,
                   help="Score one branch's code (default: the model's output).")
     @click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N].")
+    @click.option("--occlusion", type=click.FloatRange(0, 1), default=0.0, show_default=True,
+                  help="Share of held-out points self-shadowed by a random occluder (0: the paper's measure).")
     @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON (the last line).")
-    def evaluate_model_cmd(model_dir, rig_spec, batches, k, branch, device, as_json):
+    def evaluate_model_cmd(model_dir, rig_spec, batches, k, branch, device, occlusion, as_json):
         """Held-out L_main of a model (the paper's Table 1; uninformative features: about 80.5 at k = 25)."""
+        from lumimvs.render.sampling import SamplingConfig
         from lumimvs.train.evaluate import evaluate_model
         from lumimvs.train.trainer import resolve_device
 
         net, rig = _load(model_dir, rig_spec)
         dev = resolve_device(device)
         try:
-            res = evaluate_model(net.to(dev), rig, n_batches=batches, k=k, branch=branch, device=dev)
+            res = evaluate_model(net.to(dev), rig, n_batches=batches, k=k, branch=branch, device=dev,
+                                 sampling=SamplingConfig(occlusion=occlusion))
         except ValueError as e:
             raise LumimvsError(f"{model_dir}: {e}") from None
         res["model"] = str(model_dir)
+        res["occlusion"] = occlusion
         if as_json:
             click.echo(json.dumps(res))
         else:
             click.echo(f"L_main = {res['l_main']:.2f} +- {res['stderr']:.2f} (k = {k}, {batches} batches, "
-                       f"branch {res['branch']}, rig {rig.name})")
+                       f"branch {res['branch']}, rig {rig.name}, occlusion {occlusion:g})")
 
     @cli.command("snapshot")
     @click.option("--run", "run_dir", type=click.Path(path_type=Path), required=True, help="Training run folder.")

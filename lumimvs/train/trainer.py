@@ -61,8 +61,8 @@ from lumimvs.io.files import (
     write_text_atomic,
 )
 from lumimvs.model.loss import e1_loss, total_loss
-from lumimvs.model.network import FeatureNet, NetworkConfig, save_model
-from lumimvs.render.sampling import sample_training_batch
+from lumimvs.model.network import FeatureNet, NetworkConfig, load_model, resolve_model_dir, save_model
+from lumimvs.render.sampling import SamplingConfig, sample_training_batch
 from lumimvs.train.evaluate import DEFAULT_BATCHES, EVAL_SEED, evaluate_model
 
 PHASES = ("sensitive", "insensitive", "joint")
@@ -125,6 +125,14 @@ class TrainConfig:
     noise_sigma: float = 0.01
     """Std of the multiplicative ``N(1, sigma)`` measurement noise in training (the paper: 1 %).
     Copied into the network configuration's ``noise_sigma``."""
+
+    occlusion: float = 0.0
+    """Share of the training points self-shadowed by a random occluder fixed in the object frame
+    (``lumimvs.render.sampling.SamplingConfig.occlusion``; 0 = the paper's unoccluded generator)."""
+
+    init: str | None = None
+    """A model folder (or ``default``) whose weights start the run instead of a random
+    initialisation: fine-tuning. Its network configuration must equal this run's."""
 
     seed: int = 0
     """Seed of the network initialisation, the training samples and the noise."""
@@ -205,6 +213,10 @@ class TrainConfig:
             bad("reg_kind", f"must be 'fro', 'l1' or 'rows', got {self.reg_kind!r}")
         if not (isinstance(self.noise_sigma, (int, float)) and 0 <= self.noise_sigma < 1):
             bad("noise_sigma", f"must be in [0, 1), got {self.noise_sigma!r}")
+        if isinstance(self.occlusion, bool) or not (isinstance(self.occlusion, (int, float)) and 0 <= self.occlusion <= 1):
+            bad("occlusion", f"must be in [0, 1], got {self.occlusion!r}")
+        if self.init is not None and (not isinstance(self.init, str) or not self.init):
+            bad("init", f"must be a model folder, 'default' or null, got {self.init!r}")
         if not isinstance(self.device, str) or not (self.device in ("auto", "cpu") or self.device.startswith("cuda")):
             bad("device", f"must be 'auto', 'cpu' or 'cuda[:N]', got {self.device!r}")
         if self.threads is not None:
@@ -345,8 +357,12 @@ def _phase_loss(net: FeatureNet, phase: str, x: torch.Tensor, v: torch.Tensor, c
     return main, main
 
 
+#: Fields added after runs were first saved: an older run's config without them had their default.
+_LATER_FIELDS = {"occlusion": 0.0, "init": None}
+
+
 def _comparable(d: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in d.items() if k not in RUNTIME_FIELDS}
+    return {k: v for k, v in {**_LATER_FIELDS, **d}.items() if k not in RUNTIME_FIELDS}
 
 
 def _read_run_config(path: Path) -> dict[str, Any]:
@@ -460,6 +476,8 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
         for d in (ckpt_path.parent, model_dir):
             if d.exists():
                 shutil.rmtree(d)
+    if cfg.init is not None:  # which weights the run started from, fixed when it first starts
+        doc["init_model"] = saved["init_model"] if resume and "init_model" in saved else _init_record(cfg.init)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(cfg_path, doc)
 
@@ -482,6 +500,8 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
         except (RuntimeError, ValueError, TypeError, KeyError) as e:
             raise CheckpointError(ckpt_path, None, f"does not fit this run ({type(e).__name__}: {e})") from None
         step, ckpt_phase, opt_state = int(ckpt["step"]), ckpt["phase"], ckpt.get("optimizer")
+    elif cfg.init is not None:
+        _load_init(net, cfg, doc["init_model"])
     net.to(device)
     net.set_generator(noise_gen)
     net.train()
@@ -508,6 +528,7 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
         s0 += phase_steps[ph]
 
     buf = np.empty((2 * cfg.k, 1, rig.n_leds), np.float32)
+    sampling = SamplingConfig(occlusion=float(cfg.occlusion))
     current = {"phase": ckpt_phase or PHASES[0], "opt": None}
 
     def checkpoint():
@@ -539,7 +560,7 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
                 opt_state = None
                 current.update(phase=ph, opt=opt)
                 while step < min(hi, end_step):
-                    batch = sample_training_batch(rig, cfg.k, rng, out=buf)
+                    batch = sample_training_batch(rig, cfg.k, rng, sampling, out=buf)
                     x = torch.from_numpy(batch.lumitexels).to(device)
                     v = torch.from_numpy(batch.view_spec).to(device)
                     loss, main = _phase_loss(net, ph, x, v, cfg)
@@ -589,6 +610,32 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
     return out_dir
 
 
+def _init_record(spec: str) -> dict[str, Any]:
+    """What the model folder ``spec`` is: path, weights checksum, steps, held-out loss (from its card)."""
+    from lumimvs.model.network import read_model_card
+
+    folder = resolve_model_dir(spec)
+    card = read_model_card(folder)
+    return {"model": str(spec), **{key: card.get(key) for key in ("weights_sha256", "steps", "heldout_loss", "trained")}}
+
+
+def _load_init(net: FeatureNet, cfg: TrainConfig, record: dict[str, Any]) -> None:
+    """Start ``net`` from the weights of the model folder ``cfg.init``; ``FormatError`` naming its
+    card if its network is not this run's or its weights are not those the run recorded."""
+    folder = resolve_model_dir(cfg.init)
+    src = load_model(folder)
+    card = folder / "model.json"
+    if src.card.get("weights_sha256") != record.get("weights_sha256"):
+        raise FormatError(card, "weights_sha256", f"is not the {record.get('weights_sha256')!r} this run started from "
+                          "(the model was replaced since); start a new run")
+    want, have = cfg.network.to_dict(), src.config.to_dict()
+    diff = sorted(k for k in want if k != "noise_sigma" and want[k] != have.get(k))
+    if diff:
+        raise FormatError(card, "config", "its network is not this run's ("
+                          + "; ".join(f"{k}: {have.get(k)!r} there, {want[k]!r} here" for k in diff[:4]) + ")")
+    net.load_state_dict(src.state_dict(), strict=True)
+
+
 def _save_final(net, rig, cfg, doc, phase_steps, step, model_dir, device, snapshot_of=None) -> Path:
     """Evaluate ``net`` on the held-out set and save it with its card."""
     net.eval()
@@ -604,6 +651,8 @@ def _save_final(net, rig, cfg, doc, phase_steps, step, model_dir, device, snapsh
         "heldout_loss": {key: ev[key] for key in ("l_main", "stderr", "k", "batches", "seed")},
         "trained": datetime.date.today().isoformat(),
     }
+    if "init_model" in doc:
+        card["init_model"] = doc["init_model"]
     if snapshot_of is not None:
         card["snapshot_of"] = {"run": str(snapshot_of), "planned_steps": {**phase_steps, "total": cfg.total_steps}}
     net.to("cpu")

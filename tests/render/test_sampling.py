@@ -1,7 +1,15 @@
 import numpy as np
 
 from lumimvs.render import render_lumitexels
-from lumimvs.render.sampling import SamplingConfig, facing_camera, sample_points, sample_training_batch
+from lumimvs.render.sampling import (
+    SamplingConfig,
+    facing_camera,
+    led_directions_object_frame,
+    occluder_visibility,
+    random_occluders,
+    sample_points,
+    sample_training_batch,
+)
 from lumimvs.rig import get_preset, rotation_z
 
 RIG = get_preset("lightstage-lite")
@@ -56,3 +64,49 @@ def test_noise_option():
     np.testing.assert_array_equal(clean.theta, noisy.theta)
     ratio = noisy.lumitexels[clean.lumitexels > 1e-6] / clean.lumitexels[clean.lumitexels > 1e-6]
     assert abs(ratio.mean() - 1) < 0.005 and abs(ratio.std() - 0.05) < 0.005
+
+
+def test_occluder_visibility_matches_object_frame_definition():
+    rng = np.random.default_rng(4)
+    pts = sample_points(rng, 30, RIG)
+    theta = rng.uniform(0, 2 * np.pi, 30)
+    axis = rng.normal(size=(30, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    offset = rng.uniform(-0.8, 0.8, 30)
+    cos = np.einsum("pli,pi->pl", led_directions_object_frame(pts, theta, RIG), axis)
+    vis = occluder_visibility(pts, theta, RIG, axis, offset)
+    clear = np.abs(cos - offset[:, None]) > 1e-5  # float32 kernel: ties are either way
+    np.testing.assert_array_equal(vis[clear], (cos <= offset[:, None])[clear].astype(np.float32))
+    assert 0.2 < vis.mean() < 0.8
+
+
+def test_occlusion_hides_one_object_frame_cap_in_both_views():
+    clean = SamplingConfig()
+    batch = sample_training_batch(RIG, 60, np.random.default_rng(2), SamplingConfig(occlusion=0.5))
+    assert sample_training_batch(RIG, 5, np.random.default_rng(2), clean).occluder_axis is None
+    has = batch.occluder_offset < 1
+    assert 15 < has.sum() < 45  # about half of the points
+    for j in range(2):
+        full = render_lumitexels(batch.points, RIG, batch.theta[:, j])
+        cos = np.einsum("pli,pi->pl", led_directions_object_frame(batch.points, batch.theta[:, j], RIG), batch.occluder_axis)
+        hidden = cos > batch.occluder_offset[:, None]
+        clear = np.abs(cos - batch.occluder_offset[:, None]) > 1e-5
+        np.testing.assert_array_equal(batch.lumitexels[:, j][clear], np.where(hidden, 0, full)[clear])
+        # the camera is never behind the occluder
+        R = rotation_z(batch.theta[:, j])
+        to_cam = RIG.camera.center - np.einsum("kij,kj->ki", R, batch.points.position)
+        to_cam = np.einsum("kji,kj->ki", R, to_cam / np.linalg.norm(to_cam, axis=1, keepdims=True))
+        assert np.all(np.sum(to_cam * batch.occluder_axis, axis=1) <= batch.occluder_offset)
+    lost = 1 - batch.lumitexels[has].sum(axis=2) / np.stack(
+        [render_lumitexels(batch.points, RIG, batch.theta[:, j]) for j in range(2)], 1)[has].sum(axis=2)
+    assert lost.max() > 0.3  # the occluders take real light away, not only grazing LEDs
+
+
+def test_random_occluders_spare_the_camera():
+    rng = np.random.default_rng(5)
+    cam = rng.normal(size=(500, 2, 3))
+    cam /= np.linalg.norm(cam, axis=2, keepdims=True)
+    axis, offset, occluded = random_occluders(rng, cam, 0.7)
+    assert 0.6 < occluded.mean() < 0.76  # binomial(500, 0.7), less the few redrawn too often
+    assert np.all(np.einsum("pvi,pi->pv", cam[occluded], axis[occluded]) <= offset[occluded, None])
+    assert np.all(offset[~occluded] > 1) and np.all(np.abs(offset[occluded]) <= 0.8)

@@ -76,9 +76,13 @@ def test_evaluate_model_json(trained, capsys):
     assert 40 < res["l_main"] < 90
     assert main(["evaluate-model", "--model", str(trained), "--batches", "2", "--rig", LITE]) == 0  # a run folder
     assert "L_main" in capsys.readouterr().out
+    assert main(["evaluate-model", "--model", str(trained / "model"), "--json", "--batches", "3", "--occlusion", "1"]) == 0
+    occ = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert occ["occlusion"] == 1 and occ["l_main"] != res["l_main"]  # other held-out lumitexels, same points
 
 
 def test_evaluate_model_errors(trained, tmp_path, capsys):
+    assert main(["evaluate-model", "--model", str(trained / "model"), "--occlusion", "1.5"]) == 2
     assert main(["evaluate-model", "--model", str(trained / "model"), "--rig", "lightstage-paper"]) == 2
     assert "trained for rig" in capsys.readouterr().err
     assert main(["evaluate-model", "--model", str(tmp_path / "missing")]) == 2
@@ -104,3 +108,12 @@ def test_patterns_export(trained, tmp_path, capsys):
     assert main(["patterns", "--model", str(trained / "model"), "--out", str(out), "--overwrite"]) == 0
     assert main(["patterns", "--model", str(trained / "model"), "--out", str(tmp_path / "p2"),
                  "--rig", "lightstage-paper"]) == 2
+
+
+def test_train_init_puts_steps_into_the_joint_phase(trained, tmp_path):
+    out = tmp_path / "ft"
+    assert main(["train", "--rig", LITE, "--out", str(out), "--init", str(trained / "model"), "--steps", "3",
+                 "--occlusion", "0.3", "--eval-batches", "2", "--threads", "2", "--quiet"]) == 0
+    card = load_model(out / "model").card
+    assert card["steps"] == {"sensitive": 0, "insensitive": 0, "joint": 3, "total": 3}
+    assert card["train_config"]["occlusion"] == 0.3 and card["init_model"]["model"] == str(trained / "model")

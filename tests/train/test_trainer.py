@@ -246,3 +246,50 @@ def test_snapshot_of_an_unfinished_run(tmp_path):
         assert (v == ckpt["model"][k]).all()
     run(cfg, tmp_path / "run", resume=True, progress=False)   # the run continues untouched
     assert (tmp_path / "run" / "model" / "model.json").exists()
+
+
+def test_fine_tuning_starts_from_the_init_model(tmp_path, reference):
+    base = reference / "model"
+    cfg = small_cfg(init=str(base), steps_sensitive=0, steps_insensitive=0, steps_joint=0, occlusion=0.5)
+    run(cfg, tmp_path / "zero", progress=False)  # no steps: the init's weights, evaluated and carded
+    assert_same_weights(weights(tmp_path / "zero"), weights(reference))
+    card = load_model(tmp_path / "zero" / "model").card
+    assert card["init_model"]["weights_sha256"] == load_model(base).card["weights_sha256"]
+    assert card["init_model"]["steps"]["total"] == 16 and card["train_config"]["occlusion"] == 0.5
+
+    run(small_cfg(init=str(base), steps_sensitive=0, steps_insensitive=0, steps_joint=3, occlusion=0.5),
+        tmp_path / "ft", progress=False)
+    tuned = weights(tmp_path / "ft")
+    assert any(not torch.equal(tuned[k], weights(reference)[k]) for k in tuned)
+
+    other = small_cfg(init=str(base), network={"m_sensitive": 2})
+    with pytest.raises(FormatError, match="m_sensitive"):
+        run(other, tmp_path / "bad", progress=False)
+
+
+def test_fine_tuning_refuses_a_replaced_init_model(tmp_path, reference):
+    import shutil
+
+    base = tmp_path / "base"
+    shutil.copytree(reference / "model", base)
+    cfg = small_cfg(init=str(base), steps_sensitive=0, steps_insensitive=0, steps_joint=4)
+    run(cfg, tmp_path / "ft", progress=False, stop_at=0)  # started, no checkpoint yet
+    (tmp_path / "ft" / "checkpoints" / "last.pt").unlink()
+    shutil.rmtree(base)
+    run(small_cfg(steps_joint=5), tmp_path / "other", progress=False)
+    shutil.copytree(tmp_path / "other" / "model", base)
+    with pytest.raises(FormatError, match="weights_sha256"):
+        run(cfg, tmp_path / "ft", resume=True, progress=False)
+
+
+def test_runs_saved_before_occlusion_existed_still_resume(tmp_path):
+    out = tmp_path / "run"
+    run(small_cfg(), out, progress=False, stop_at=3)
+    doc = json.loads((out / "config.json").read_text())
+    for key in ("occlusion", "init"):
+        del doc["config"][key]
+    (out / "config.json").write_text(json.dumps(doc))
+    run(small_cfg(), out, resume=True, progress=False)
+    assert (out / "model" / "model.json").exists()
+    with pytest.raises(ConfigMismatchError, match="occlusion"):
+        run(small_cfg(occlusion=0.5), out, resume=True, progress=False)
