@@ -365,6 +365,12 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
         cap = load_capture(out)
         old = cap.extra.get("simulation") or {}
         check_same_settings(out / CAPTURE_JSON, old.get("config", {}), sim_doc["config"], ignore=("chunk",))
+        for s in sets:  # "model" names the weights only by folder: a retrained model is other photos
+            had = cap.pattern_set(s.name).meta.get("weights_sha256") if cap.has_set(s.name) else None
+            if had is not None and had != s.meta.get("weights_sha256"):
+                raise LumimvsError(f"{out / CAPTURE_JSON}: made with other settings (its {s.name!r} photos show the "
+                                   f"patterns of model weights {had[:12]}, {s.meta.get('model')} now has "
+                                   f"{str(s.meta.get('weights_sha256'))[:12]}); pass --overwrite to replace it or choose another --out")
         if old.get("scene") != json.loads(json.dumps(sim_doc["scene"])):  # the same scene file, edited
             raise LumimvsError(f"{out / CAPTURE_JSON}: made with other settings (the scene's description); pass "
                                "--overwrite to replace it or choose another --out")

@@ -128,6 +128,26 @@ def _preview(path: Path, fmap: np.ndarray, mask: np.ndarray, lo: np.ndarray, hi:
     write_png(path, (img * 255 + 0.5).astype(np.uint8))
 
 
+def _photographed_model_check(capture, model) -> str | None:
+    """The weights checksum of ``model``; ``LumimvsError`` if the capture's ``model`` photos record
+    that they show the patterns of other weights (a capture simulated with an older model)."""
+    from lumimvs.model.network import load_model, read_model_card, resolve_model_dir
+
+    folder = resolve_model_dir(model)
+    card = read_model_card(folder)
+    if card.get("rig_fingerprint") not in (None, capture.rig.fingerprint()):
+        load_model(folder, rig=capture.rig)  # raises the rig mismatch, the error that explains
+    sha = card.get("weights_sha256")
+    if not capture.has_set("model"):
+        return sha
+    shown = capture.pattern_set("model").meta.get("weights_sha256")
+    if shown is not None and sha is not None and shown != sha:
+        raise LumimvsError(f"{capture.root / 'capture.json'}: its 'model' photos show the patterns of the model "
+                           f"with weights {shown[:12]} ({capture.pattern_set('model').meta.get('model', '?')}), not of "
+                           f"{folder} ({sha[:12]}); re-simulate the capture with this model or pass the one it was taken with")
+    return sha
+
+
 def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
         progress: bool = True) -> Path:
     """Write ``OUT/features/NN.npy`` for every view of the capture; returns ``OUT/features``."""
@@ -137,10 +157,15 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
     out = Path(out_dir)
     fdir, mdir = out / "features", out / "masks"
     done = fdir / "config.json"
+    model_sha = _photographed_model_check(capture, cfg.model) if cfg.method == "features" else None
     if done.exists() and not overwrite:  # finished earlier (config.json is written last)
         same_model = lambda d: {**d, "model": d.get("model") or "default"}  # noqa: E731 (None is the shipped model)
-        check_same_settings(done, same_model(json.loads(done.read_text()).get("config", {})), same_model(cfg.to_dict()),
-                            ("device", "batch"))
+        old = json.loads(done.read_text())
+        check_same_settings(done, same_model(old.get("config", {})), same_model(cfg.to_dict()), ("device", "batch"))
+        if old.get("model_sha256", model_sha) != model_sha:
+            raise LumimvsError(f"{done}: made with the model weights {old['model_sha256'][:12]}, not with those of "
+                               f"{cfg.model or 'default'} ({model_sha[:12]}); pass --overwrite to redo it "
+                               "or choose another output folder")
         return fdir
     fdir.mkdir(parents=True, exist_ok=True)
     mdir.mkdir(parents=True, exist_ok=True)
@@ -190,6 +215,8 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
         write_png(mdir / f"{v:02d}.png", masks[v].astype(np.uint8) * 255)
     doc = {"method": cfg.method, "config": cfg.to_dict(), "capture": str(capture.root), "views": V,
            "channels": int(allf.shape[1]), "pixels": int(len(allf))}
+    if model_sha is not None:
+        doc["model_sha256"] = model_sha
     if pca is not None:
         doc["pca_explained_fraction"] = pca.to_dict()["explained_fraction"]
     write_json_atomic(done, doc)

@@ -97,3 +97,33 @@ def test_cli(model_capture, tmp_path, capsys):
     assert (tmp_path / "rec" / "features" / "00.npy").exists()
     assert main(["features", str(tmp_path / "nothing"), "--out", str(tmp_path / "rec2")]) == 2
     assert "capture.json" in capsys.readouterr().err
+
+
+def test_a_capture_or_features_of_other_model_weights_are_refused(model_capture, tmp_path):
+    """A retrained model keeps its folder name: the weights checksum tells its photos and features apart."""
+    import shutil
+
+    root, cap_dir = model_capture
+    model = tmp_path / "model"
+    shutil.copytree(root / "model", model)
+    cap = tmp_path / "cap"
+    shutil.copytree(cap_dir, cap)
+    doc = json.loads((cap / "capture.json").read_text())
+    doc["pattern_sets"][0]["meta"]["model"] = doc["simulation"]["config"]["model"] = str(model)
+    (cap / "capture.json").write_text(json.dumps(doc))
+    fdir = run(FeatureConfig(model=str(model), pca_components=4), cap, tmp_path / "rec", progress=False)
+    assert json.loads((fdir / "config.json").read_text())["model_sha256"] == load_model(model).card["weights_sha256"]
+
+    torch.manual_seed(1)  # "retrain": other weights in the same folder
+    rig = get_preset("lightstage-lite")
+    save_model(FeatureNet(NetworkConfig(n_leds=rig.n_leds)), model, {"rig_fingerprint": rig.fingerprint()}, overwrite=True)
+    with pytest.raises(LumimvsError, match="patterns of the model with weights"):
+        run(FeatureConfig(model=str(model), pca_components=4), cap, tmp_path / "rec", progress=False)
+    with pytest.raises(LumimvsError, match="capture.json.*other settings.*model weights"):
+        simulate(SimulateConfig(scene="painted-egg", patterns=("model", "fullon", "faces"), model=str(model),
+                                **{**SMALL_CAPTURE, "views": 3}), cap, progress=False)
+    # photos re-taken with the new weights: the old features are then the stale part
+    doc["pattern_sets"][0]["meta"]["weights_sha256"] = load_model(model).card["weights_sha256"]
+    (cap / "capture.json").write_text(json.dumps(doc))
+    with pytest.raises(LumimvsError, match="made with the model weights"):
+        run(FeatureConfig(model=str(model), pca_components=4), cap, tmp_path / "rec", progress=False)
