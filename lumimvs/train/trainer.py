@@ -653,6 +653,9 @@ def _save_final(net, rig, cfg, doc, phase_steps, step, model_dir, device, snapsh
     }
     if "init_model" in doc:
         card["init_model"] = doc["init_model"]
+        before = (doc["init_model"].get("steps") or {}).get("total")
+        if isinstance(before, int):  # the fine-tuned model's whole training, its init's steps included
+            card["steps"]["total_with_init"] = before + step
     if snapshot_of is not None:
         card["snapshot_of"] = {"run": str(snapshot_of), "planned_steps": {**phase_steps, "total": cfg.total_steps}}
     net.to("cpu")

@@ -115,5 +115,5 @@ def test_train_init_puts_steps_into_the_joint_phase(trained, tmp_path):
     assert main(["train", "--rig", LITE, "--out", str(out), "--init", str(trained / "model"), "--steps", "3",
                  "--occlusion", "0.3", "--eval-batches", "2", "--threads", "2", "--quiet"]) == 0
     card = load_model(out / "model").card
-    assert card["steps"] == {"sensitive": 0, "insensitive": 0, "joint": 3, "total": 3}
+    assert card["steps"] == {"sensitive": 0, "insensitive": 0, "joint": 3, "total": 3, "total_with_init": 10}
     assert card["train_config"]["occlusion"] == 0.3 and card["init_model"]["model"] == str(trained / "model")

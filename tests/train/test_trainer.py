@@ -256,6 +256,7 @@ def test_fine_tuning_starts_from_the_init_model(tmp_path, reference):
     card = load_model(tmp_path / "zero" / "model").card
     assert card["init_model"]["weights_sha256"] == load_model(base).card["weights_sha256"]
     assert card["init_model"]["steps"]["total"] == 16 and card["train_config"]["occlusion"] == 0.5
+    assert card["steps"] == {"sensitive": 0, "insensitive": 0, "joint": 0, "total": 0, "total_with_init": 16}
 
     run(small_cfg(init=str(base), steps_sensitive=0, steps_insensitive=0, steps_joint=3, occlusion=0.5),
         tmp_path / "ft", progress=False)
