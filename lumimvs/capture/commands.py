@@ -28,12 +28,14 @@ def register(cli: click.Group) -> None:
 @click.option("--no-shadows", is_flag=True, help="No self-shadowing.")
 @click.option("--exact-shadows", is_flag=True, help="One shadow ray per LED instead of per LED cell (slow).")
 @click.option("--supersample", type=int, default=2, show_default=True, help="Sub-pixel rays per axis at object edges.")
+@click.option("--supersample-all", is_flag=True,
+              help="Supersample every object pixel, not only the edges (a pixel integrates its area; slower).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", type=click.Path(path_type=Path), default=None, help="Capture folder to write.")
 @click.option("--overwrite", is_flag=True, help="Re-render every view (default: skip finished views).")
 @click.option("--list-scenes", is_flag=True, help="List the built-in scenes and exit.")
 def simulate(scene, rig_spec, model, patterns, pattern_file, views, scale, file_type, bit_depth, no_noise, no_shadows,
-             exact_shadows, supersample, seed, out, overwrite, list_scenes):
+             exact_shadows, supersample, supersample_all, seed, out, overwrite, list_scenes):
     """Photograph a scene in the virtual lightstage: a capture folder plus ground truth."""
     from lumimvs.capture.scenes import BUILTIN_SCENES, DEFAULT_SCENE
     from lumimvs.capture.simulate import SimulateConfig, run
@@ -49,7 +51,7 @@ def simulate(scene, rig_spec, model, patterns, pattern_file, views, scale, file_
     cfg = SimulateConfig(scene=scene or DEFAULT_SCENE, rig=rig_spec, scale=scale, views=views, patterns=sets, model=model,
                          pattern_file=pattern_file, file_type=file_type, bit_depth=int(bit_depth), noise=not no_noise,
                          shadows=not no_shadows, shadow_cell_mm=0.0 if exact_shadows else 80.0, supersample=supersample,
-                         seed=seed)
+                         supersample_all=supersample_all, seed=seed)
     path = run(cfg, out, overwrite=overwrite)
     click.echo(f"wrote {path}")
 

@@ -69,6 +69,10 @@ class SimulateConfig:
     """LEDs within one cube of this size share one shadow ray to their centroid; 0: one ray per LED (exact)."""
     supersample: int = 2
     """Object-edge pixels are averaged over ``supersample^2`` sub-pixel rays (1: off)."""
+    supersample_all: bool = False
+    """Average every object pixel over the ``supersample^2`` sub-pixel rays, not only the edge pixels:
+    a camera pixel integrates its area, which matters where the shading changes within a pixel
+    (sharp highlights on curved, polished surfaces). Costs ``supersample^2`` times the shading."""
     exposure_headroom: float = 1.25
     """Exposure puts the brightest pixel seen in two probe views at ``1 / headroom`` of full scale."""
     seed: int = 0
@@ -223,6 +227,10 @@ def _ray_grid(rig: Rig, pixels: np.ndarray, theta: float) -> tuple[np.ndarray, n
     return np.broadcast_to(R.T @ o, d.shape).copy(), d @ R  # R^T applied to row vectors
 
 
+#: Settings added after captures were first written: a capture that does not record one had its default.
+_LATER_FIELDS = {"supersample_all": False}
+
+
 def render_view(scene: Scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg: SimulateConfig,
                 pixel_stride: int = 1) -> ViewRender:
     """Render all photos of one view (every ``pixel_stride``-th pixel, for exposure probes)."""
@@ -247,6 +255,8 @@ def render_view(scene: Scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg:
         pad = np.pad(mask, 1, mode="edge")
         edge = (pad[1:-1, 1:-1] != pad[:-2, 1:-1]) | (pad[1:-1, 1:-1] != pad[2:, 1:-1]) | \
                (pad[1:-1, 1:-1] != pad[1:-1, :-2]) | (pad[1:-1, 1:-1] != pad[1:-1, 2:])
+        if cfg.supersample_all:
+            edge |= mask
         e_idx = np.flatnonzero(edge.ravel())
         if len(e_idx):
             offs = (np.arange(ss) + 0.5) / ss - 0.5
@@ -364,7 +374,8 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
     if (out / CAPTURE_JSON).exists() and not overwrite:
         cap = load_capture(out)
         old = cap.extra.get("simulation") or {}
-        check_same_settings(out / CAPTURE_JSON, old.get("config", {}), sim_doc["config"], ignore=("chunk",))
+        check_same_settings(out / CAPTURE_JSON, {**_LATER_FIELDS, **old.get("config", {})}, sim_doc["config"],
+                            ignore=("chunk",))
         for s in sets:  # "model" names the weights only by folder: a retrained model is other photos
             had = cap.pattern_set(s.name).meta.get("weights_sha256") if cap.has_set(s.name) else None
             if had is not None and had != s.meta.get("weights_sha256"):

@@ -9,9 +9,9 @@ turntable angles at which the point faces the camera (n . w_o > 0). Everything i
 Optionally (``SamplingConfig.occlusion``) a share of the points is self-shadowed: a random occluder
 fixed in the object frame hides the LEDs in a spherical cap of directions in both views of the
 pair, as the rim of a bowl or a neighbouring part of an object does. The turntable turns the
-occluder with the object, so each view loses a different set of LEDs; the paper's generator has
-no occlusion, and a network trained without it does not match points in concavities (measured on
-the built-in concave bowl, ``docs/results.md``).
+occluder with the object, so each view loses a different set of LEDs. The paper's generator has
+no occlusion. Fine-tuning the shipped model with it did not help the built-in concave bowl
+(``docs/results.md``, "Fine-tuning with self-shadowing"); it is there for longer trainings.
 """
 
 from __future__ import annotations
