@@ -196,3 +196,23 @@ def test_threaded_shadow_rays_equal_one_call():
     finally:
         numba.set_num_threads(before)
     assert 0.05 < one.mean() < 0.95
+
+
+def test_supersample_all_is_the_box_filter_of_a_finer_camera():
+    """Every object pixel averaged over 2 x 2 sub-pixel rays = the mean of the 2 x 2 pixels of a camera
+    with twice the resolution (their centres are the sub-pixel positions), inside the object."""
+    coarse, fine = get_preset("lightstage-lite", scale=0.02), get_preset("lightstage-lite", scale=0.04)
+    assert (fine.camera.width, fine.camera.height) == (2 * coarse.camera.width, 2 * coarse.camera.height)
+    scene = load_scene("brushed-torus", coarse.working_volume)
+    base = dict(rig="lightstage-lite", patterns=("fullon", "faces"), shadows=False)
+    _, _, Wp = build_pattern_sets(SimulateConfig(**base), coarse)
+    box = render_view(scene, coarse, 0.3, Wp, SimulateConfig(**base, supersample=2, supersample_all=True))
+    centre = render_view(scene, coarse, 0.3, Wp, SimulateConfig(**base, supersample=2))
+    hi = render_view(scene, fine, 0.3, Wp, SimulateConfig(**base, supersample=1))
+    H, W = box.mask.shape
+    blocks = hi.photos.reshape(H, 2, W, 2, *hi.photos.shape[2:])
+    full = hi.mask.reshape(H, 2, W, 2).all(axis=(1, 3))
+    assert full.sum() > 50
+    np.testing.assert_allclose(box.photos[full], blocks.mean(axis=(1, 3))[full], rtol=1e-4, atol=1e-6 * box.photos.max())
+    assert np.abs(centre.photos[full] - box.photos[full]).max() > 0.01 * box.photos.max()  # it changes something
+    np.testing.assert_array_equal(box.mask, centre.mask)
