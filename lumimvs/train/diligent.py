@@ -33,8 +33,6 @@ import datetime
 import hashlib
 import json
 import math
-import shutil
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,14 +43,20 @@ import torch
 from lumimvs.datasets.diligent_mv import DiligentObject, open_object
 from lumimvs.datasets.diligent_synth import directional_radiance
 from lumimvs.errors import FormatError, LumimvsError
-from lumimvs.io.files import OutputExistsError, write_json_atomic, write_text_atomic
+from lumimvs.io.files import write_json_atomic
 from lumimvs.model.loss import e1_loss
 from lumimvs.model.network import FeatureNet, NetworkConfig, save_model
 from lumimvs.render.sampling import SamplingConfig, sample_points
 from lumimvs.train.trainer import (
-    CHECKPOINT_FILE, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, CONFIG_FILE, LOG_FILE, MODEL_DIR, PHASES,
-    CheckpointError, ConfigMismatchError, _check_same_config, _CleanStop, _DeferredInterrupt,
-    _make_optimizer, _phase_loss, _phase_params, load_checkpoint, resolve_device, save_checkpoint,
+    ConfigMismatchError,
+    _check_same_config,
+    clear_run,
+    initial_state,
+    load_checkpoint,
+    resolve_device,
+    run_paths,
+    train_phases,
+    trim_log,
 )
 
 CONFIG_FORMAT = "lumimvs.diligent-train-config"
@@ -266,15 +270,7 @@ def run(cfg: DiligentTrainConfig, out_dir: str | Path, resume: bool = False, ove
     Same contract as ``lumimvs.train.trainer.run`` (``resume``, ``overwrite``, ``stop_at``, Ctrl-C).
     """
     out_dir = Path(out_dir)
-    cfg_path, log_path, ckpt_path, model_dir = (out_dir / CONFIG_FILE, out_dir / LOG_FILE,
-                                                out_dir / CHECKPOINT_FILE, out_dir / MODEL_DIR)
-    if resume and overwrite:
-        raise LumimvsError("give either resume or overwrite, not both")
-    exists = any(p.exists() for p in (cfg_path, log_path, ckpt_path, model_dir))
-    if resume and not cfg_path.is_file():
-        raise FormatError(cfg_path, None, "no such file: nothing to resume (not a training run folder?)")
-    if exists and not (resume or overwrite):
-        raise OutputExistsError(f"{out_dir}: holds a training run; pass --resume to continue it or --overwrite to start over")
+    cfg_path, log_path, ckpt_path, model_dir = paths = run_paths(out_dir, resume, overwrite)
     for fld in ("k", "eval_batches"):
         if getattr(cfg, fld) < 2:
             raise FormatError("<diligent train config>", fld, "must be >= 2")
@@ -300,122 +296,29 @@ def run(cfg: DiligentTrainConfig, out_dir: str | Path, resume: bool = False, ove
         if ckpt_path.exists():
             ckpt = load_checkpoint(ckpt_path)
             _check_same_config(ckpt_path, _comparable(ckpt["config"]), _comparable(doc["config"]), "configuration")
-    elif exists:
-        for p in (cfg_path, log_path):
-            p.unlink(missing_ok=True)
-        for d in (ckpt_path.parent, model_dir):
-            if d.exists():
-                shutil.rmtree(d)
+    elif overwrite:
+        clear_run(paths)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(cfg_path, doc)
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
 
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(cfg.seed)
-        net = FeatureNet(netcfg)
-    noise_gen = torch.Generator(device="cpu")
-    noise_gen.manual_seed(int(np.random.SeedSequence([cfg.seed, _TRAIN_STREAM, 1]).generate_state(1)[0]))
-    rng = np.random.default_rng([cfg.seed, _TRAIN_STREAM])
-    step, ckpt_phase, opt_state = 0, None, None
-    if ckpt is not None:
-        try:
-            net.load_state_dict(ckpt["model"], strict=True)
-            rng.bit_generator.state = ckpt["numpy_rng"]
-            noise_gen.set_state(ckpt["noise_rng"])
-        except (RuntimeError, ValueError, TypeError, KeyError) as e:
-            raise CheckpointError(ckpt_path, None, f"does not fit this run ({type(e).__name__}: {e})") from None
-        step, ckpt_phase, opt_state = int(ckpt["step"]), ckpt["phase"], ckpt.get("optimizer")
+    net, rng, noise_gen, step, ckpt_phase, opt_state = initial_state(netcfg, cfg.seed, _TRAIN_STREAM, ckpt, ckpt_path)
     net.to(device)
     net.set_generator(noise_gen)
     net.train()
+    trim_log(log_path, step, resume)
 
-    if resume and log_path.exists():
-        keep = []
-        for line in log_path.read_text().splitlines():
-            try:
-                if json.loads(line).get("step", 0) <= step:
-                    keep.append(line)
-            except json.JSONDecodeError:
-                break
-        write_text_atomic(log_path, "".join(ln + "\n" for ln in keep))
-    elif not log_path.exists():
-        log_path.write_text("")
+    def draw():
+        b = sample_diligent_batch(setup, cfg.k, rng)
+        return b.x, b.view_spec
 
     phase_steps = cfg.phase_steps()
     total = sum(phase_steps.values())
-    end_step = total if stop_at is None else min(total, max(int(stop_at), step))
-    bounds, s0 = {}, 0
-    for ph in PHASES:
-        bounds[ph] = (s0, s0 + phase_steps[ph])
-        s0 += phase_steps[ph]
-    current = {"phase": ckpt_phase or PHASES[0], "opt": None}
-
-    def checkpoint():
-        opt = current["opt"]
-        save_checkpoint(ckpt_path, {
-            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": doc["config"],
-            "dataset_fingerprint": doc["dataset_fingerprint"], "step": step, "phase": current["phase"],
-            "model": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
-            "optimizer": None if opt is None else opt.state_dict(),
-            "numpy_rng": rng.bit_generator.state, "noise_rng": noise_gen.get_state(),
-            "saved": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        })
-
-    bar = None
-    if progress and step < end_step:
-        from tqdm import tqdm
-
-        bar = tqdm(total=total, initial=step, unit="step", dynamic_ncols=True, desc=f"train {cfg.object}")
-    win_loss, win_main, win_n, win_t0 = 0.0, 0.0, 0, time.perf_counter()
-    try:
-        with _DeferredInterrupt() as intr, open(log_path, "a") as log:
-            for ph in PHASES:
-                lo, hi = bounds[ph]
-                if step >= hi or step >= end_step:
-                    continue
-                opt = _make_optimizer(_phase_params(net, ph), cfg.lr)
-                if opt_state is not None and ckpt_phase == ph and step > lo:
-                    opt.load_state_dict(opt_state)
-                opt_state = None
-                current.update(phase=ph, opt=opt)
-                while step < min(hi, end_step):
-                    b = sample_diligent_batch(setup, cfg.k, rng)
-                    x = torch.from_numpy(b.x).to(device)
-                    v = torch.from_numpy(b.view_spec).to(device)
-                    loss, main = _phase_loss(net, ph, x, v, cfg)
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-                    step += 1
-                    lv, mv = loss.item(), main.item()
-                    if not math.isfinite(lv):
-                        raise LumimvsError(f"training diverged at step {step} (phase {ph}): loss is {lv}; "
-                                           f"the last good state is {ckpt_path}")
-                    win_loss, win_main, win_n = win_loss + lv, win_main + mv, win_n + 1
-                    if step % cfg.log_every == 0 or step == hi or step == end_step:
-                        dt = time.perf_counter() - win_t0
-                        rec = {"step": step, "phase": ph, "loss": win_loss / win_n, "l_main": win_main / win_n,
-                               "steps_per_s": win_n / dt if dt > 0 else None, "n": win_n,
-                               "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
-                        log.write(json.dumps(rec) + "\n")
-                        log.flush()
-                        if bar is not None:
-                            bar.set_postfix(phase=ph, loss=f"{rec['loss']:.2f}")
-                        win_loss, win_main, win_n, win_t0 = 0.0, 0.0, 0, time.perf_counter()
-                    if bar is not None:
-                        bar.update(1)
-                    if step % cfg.checkpoint_every == 0:
-                        checkpoint()
-                    if intr.hit:
-                        raise _CleanStop
-        checkpoint()
-    except _CleanStop:
-        checkpoint()
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
+    step = train_phases(net, cfg, phase_steps, draw, step=step, ckpt_phase=ckpt_phase, opt_state=opt_state,
+                        rng=rng, noise_gen=noise_gen, ckpt_path=ckpt_path, log_path=log_path,
+                        ckpt_extra={"config": doc["config"], "dataset_fingerprint": doc["dataset_fingerprint"]},
+                        stop_at=stop_at, device=device, progress=progress, desc=f"train {cfg.object}")
     if step < total:
         return out_dir
 

@@ -61,7 +61,13 @@ from lumimvs.io.files import (
     write_text_atomic,
 )
 from lumimvs.model.loss import e1_loss, total_loss
-from lumimvs.model.network import FeatureNet, NetworkConfig, load_model, resolve_model_dir, save_model
+from lumimvs.model.network import (
+    FeatureNet,
+    NetworkConfig,
+    load_model,
+    resolve_model_dir,
+    save_model,
+)
 from lumimvs.render.sampling import SamplingConfig, sample_training_batch
 from lumimvs.train.evaluate import DEFAULT_BATCHES, EVAL_SEED, evaluate_model
 
@@ -419,6 +425,152 @@ class _DeferredInterrupt:
         return False
 
 
+def run_paths(out_dir: Path, resume: bool, overwrite: bool) -> tuple[Path, Path, Path, Path]:
+    """``(config, log, checkpoint, model)`` paths of the run folder ``out_dir``, after the rules every
+    trainer follows: ``resume`` xor ``overwrite``; a run there needs one of them; resume needs a run."""
+    paths = (out_dir / CONFIG_FILE, out_dir / LOG_FILE, out_dir / CHECKPOINT_FILE, out_dir / MODEL_DIR)
+    if resume and overwrite:
+        raise LumimvsError("give either resume or overwrite, not both")
+    if resume and not paths[0].is_file():
+        raise FormatError(paths[0], None, "no such file: nothing to resume (not a training run folder?)")
+    if any(p.exists() for p in paths) and not (resume or overwrite):
+        raise OutputExistsError(f"{out_dir}: holds a training run; pass --resume to continue it or --overwrite to start over")
+    return paths
+
+
+def clear_run(paths: tuple[Path, Path, Path, Path]) -> None:
+    """Delete a run's config, log, checkpoints and model (``overwrite``)."""
+    cfg_path, log_path, ckpt_path, model_dir = paths
+    for p in (cfg_path, log_path):
+        p.unlink(missing_ok=True)
+    for d in (ckpt_path.parent, model_dir):
+        if d.exists():
+            shutil.rmtree(d)
+
+
+def initial_state(netcfg: NetworkConfig, seed: int, stream: int, ckpt: dict[str, Any] | None, ckpt_path: Path):
+    """``(net, numpy rng, torch noise generator, step, phase, optimizer state)``: seeded from ``seed``
+    and the trainer's ``stream``, or restored from the checkpoint ``ckpt``."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        net = FeatureNet(netcfg)
+    noise_gen = torch.Generator(device="cpu")
+    noise_gen.manual_seed(int(np.random.SeedSequence([seed, stream, 1]).generate_state(1)[0]))
+    rng = np.random.default_rng([seed, stream])
+    if ckpt is None:
+        return net, rng, noise_gen, 0, None, None
+    try:
+        net.load_state_dict(ckpt["model"], strict=True)
+        rng.bit_generator.state = ckpt["numpy_rng"]
+        noise_gen.set_state(ckpt["noise_rng"])
+    except (RuntimeError, ValueError, TypeError, KeyError) as e:
+        raise CheckpointError(ckpt_path, None, f"does not fit this run ({type(e).__name__}: {e})") from None
+    return net, rng, noise_gen, int(ckpt["step"]), ckpt["phase"], ckpt.get("optimizer")
+
+
+def trim_log(log_path: Path, step: int, resume: bool) -> None:
+    """On resume, drop the log records past the checkpoint's step (they will be written again)."""
+    if resume and log_path.exists():
+        keep = []
+        for line in log_path.read_text().splitlines():
+            try:
+                if json.loads(line).get("step", 0) <= step:
+                    keep.append(line)
+            except json.JSONDecodeError:
+                break  # a torn last line
+        write_text_atomic(log_path, "".join(line + "\n" for line in keep))
+    elif not log_path.exists():
+        log_path.write_text("")
+
+
+def train_phases(net: FeatureNet, cfg, phase_steps: dict[str, int], draw, *, step: int, ckpt_phase: str | None,
+                 opt_state, rng: np.random.Generator, noise_gen: torch.Generator, ckpt_path: Path, log_path: Path,
+                 ckpt_extra: dict[str, Any], stop_at: int | None, device, progress: bool, desc: str) -> int:
+    """The phase loop every trainer shares; returns the step reached.
+
+    Runs the phases of ``PHASES`` (``phase_steps`` each, one global step count) from ``step`` to the
+    end or to ``stop_at``, each with a fresh Adam (``cfg.lr``; restored from ``opt_state`` when
+    resuming inside phase ``ckpt_phase``). ``draw()`` gives one batch ``(x (k, 2, ...), view (k, 2, V))``
+    as numpy arrays. Logs to ``log_path`` every ``cfg.log_every`` steps, checkpoints (the state plus
+    ``ckpt_extra``) every ``cfg.checkpoint_every`` steps, at the end and on Ctrl-C (then raises
+    ``KeyboardInterrupt``).
+    """
+    total = sum(phase_steps.values())
+    end_step = total if stop_at is None else min(total, max(int(stop_at), step))
+    bounds, s0 = {}, 0
+    for ph in PHASES:
+        bounds[ph] = (s0, s0 + phase_steps[ph])
+        s0 += phase_steps[ph]
+    current = {"phase": ckpt_phase or PHASES[0], "opt": None, "step": step}
+
+    def checkpoint():
+        opt = current["opt"]
+        save_checkpoint(ckpt_path, {
+            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **ckpt_extra,
+            "step": current["step"], "phase": current["phase"],
+            "model": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
+            "optimizer": None if opt is None else opt.state_dict(),
+            "numpy_rng": rng.bit_generator.state, "noise_rng": noise_gen.get_state(),
+            "saved": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        })
+
+    bar = None
+    if progress and step < end_step:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, initial=step, unit="step", dynamic_ncols=True, desc=desc)
+    win_loss, win_main, win_n, win_t0 = 0.0, 0.0, 0, time.perf_counter()
+    try:
+        with _DeferredInterrupt() as intr, open(log_path, "a") as log:
+            for ph in PHASES:
+                lo, hi = bounds[ph]
+                if step >= hi or step >= end_step:
+                    continue
+                opt = _make_optimizer(_phase_params(net, ph), cfg.lr)
+                if opt_state is not None and ckpt_phase == ph and step > lo:
+                    opt.load_state_dict(opt_state)
+                opt_state = None
+                current.update(phase=ph, opt=opt)
+                while step < min(hi, end_step):
+                    x, v = draw()
+                    loss, main = _phase_loss(net, ph, torch.from_numpy(x).to(device), torch.from_numpy(v).to(device), cfg)
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+                    step += 1
+                    current["step"] = step
+                    lv, mv = loss.item(), main.item()
+                    if not math.isfinite(lv):
+                        raise LumimvsError(f"training diverged at step {step} (phase {ph}): loss is {lv}; "
+                                           f"the last good state is {ckpt_path}")
+                    win_loss, win_main, win_n = win_loss + lv, win_main + mv, win_n + 1
+                    if step % cfg.log_every == 0 or step == hi or step == end_step:
+                        dt = time.perf_counter() - win_t0
+                        rec = {"step": step, "phase": ph, "loss": win_loss / win_n, "l_main": win_main / win_n,
+                               "steps_per_s": win_n / dt if dt > 0 else None, "n": win_n,
+                               "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+                        log.write(json.dumps(rec) + "\n")
+                        log.flush()
+                        if bar is not None:
+                            bar.set_postfix(phase=ph, loss=f"{rec['loss']:.2f}",
+                                            steps_s=f"{rec['steps_per_s']:.1f}" if rec["steps_per_s"] else "-")
+                        win_loss, win_main, win_n, win_t0 = 0.0, 0.0, 0, time.perf_counter()
+                    if bar is not None:
+                        bar.update(1)
+                    if step % cfg.checkpoint_every == 0:
+                        checkpoint()
+                    if intr.hit:
+                        raise _CleanStop
+        checkpoint()
+    except _CleanStop:
+        checkpoint()
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    return step
+
+
 def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrite: bool = False,
         progress: bool = True, stop_at: int | None = None) -> Path:
     """Train a model as ``config`` says into the run folder ``out_dir``; returns ``out_dir``.
@@ -443,15 +595,7 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
         ConfigMismatchError, CheckpointError, FormatError, RigError: see above.
     """
     out_dir = Path(out_dir)
-    cfg_path, log_path, ckpt_path = out_dir / CONFIG_FILE, out_dir / LOG_FILE, out_dir / CHECKPOINT_FILE
-    model_dir = out_dir / MODEL_DIR
-    if resume and overwrite:
-        raise LumimvsError("give either resume or overwrite, not both")
-    exists = any(p.exists() for p in (cfg_path, log_path, ckpt_path, model_dir))
-    if resume and not cfg_path.is_file():
-        raise FormatError(cfg_path, None, "no such file: nothing to resume (not a training run folder?)")
-    if exists and not (resume or overwrite):
-        raise OutputExistsError(f"{out_dir}: holds a training run; pass --resume to continue it or --overwrite to start over")
+    cfg_path, log_path, ckpt_path, model_dir = paths = run_paths(out_dir, resume, overwrite)
 
     rig = resolve_rig(config.rig)
     cfg = config.resolved(rig)
@@ -470,12 +614,8 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
         if ckpt_path.exists():
             ckpt = load_checkpoint(ckpt_path)
             _check_same_config(ckpt_path, ckpt["config"], doc["config"], "configuration")
-    elif exists:  # overwrite
-        for p in (cfg_path, log_path):
-            p.unlink(missing_ok=True)
-        for d in (ckpt_path.parent, model_dir):
-            if d.exists():
-                shutil.rmtree(d)
+    elif overwrite:
+        clear_run(paths)
     if cfg.init is not None:  # which weights the run started from, fixed when it first starts
         doc["init_model"] = saved["init_model"] if resume and "init_model" in saved else _init_record(cfg.init)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -484,125 +624,27 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
 
-    # --- state: network (seeded init), sample generator, noise generator
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(cfg.seed)
-        net = FeatureNet(cfg.network)
-    noise_gen = torch.Generator(device="cpu")
-    noise_gen.manual_seed(int(np.random.SeedSequence([cfg.seed, _TRAIN_STREAM, 1]).generate_state(1)[0]))
-    rng = np.random.default_rng([cfg.seed, _TRAIN_STREAM])
-    step, ckpt_phase, opt_state = 0, None, None
-    if ckpt is not None:
-        try:
-            net.load_state_dict(ckpt["model"], strict=True)
-            rng.bit_generator.state = ckpt["numpy_rng"]
-            noise_gen.set_state(ckpt["noise_rng"])
-        except (RuntimeError, ValueError, TypeError, KeyError) as e:
-            raise CheckpointError(ckpt_path, None, f"does not fit this run ({type(e).__name__}: {e})") from None
-        step, ckpt_phase, opt_state = int(ckpt["step"]), ckpt["phase"], ckpt.get("optimizer")
-    elif cfg.init is not None:
+    net, rng, noise_gen, step, ckpt_phase, opt_state = initial_state(cfg.network, cfg.seed, _TRAIN_STREAM, ckpt, ckpt_path)
+    if ckpt is None and cfg.init is not None:
         _load_init(net, cfg, doc["init_model"])
     net.to(device)
     net.set_generator(noise_gen)
     net.train()
-
-    # --- the log: on resume, drop records past the checkpoint (they will be written again)
-    if resume and log_path.exists():
-        keep = []
-        for line in log_path.read_text().splitlines():
-            try:
-                if json.loads(line).get("step", 0) <= step:
-                    keep.append(line)
-            except json.JSONDecodeError:
-                break  # a torn last line
-        write_text_atomic(log_path, "".join(l + "\n" for l in keep))
-    elif not log_path.exists():
-        log_path.write_text("")
-
-    phase_steps = cfg.phase_steps()
-    total = cfg.total_steps
-    end_step = total if stop_at is None else min(total, max(int(stop_at), step))
-    bounds, s0 = {}, 0
-    for ph in PHASES:
-        bounds[ph] = (s0, s0 + phase_steps[ph])
-        s0 += phase_steps[ph]
+    trim_log(log_path, step, resume)
 
     buf = np.empty((2 * cfg.k, 1, rig.n_leds), np.float32)
     sampling = SamplingConfig(occlusion=float(cfg.occlusion))
-    current = {"phase": ckpt_phase or PHASES[0], "opt": None}
 
-    def checkpoint():
-        opt = current["opt"]
-        save_checkpoint(ckpt_path, {
-            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": doc["config"],
-            "rig_fingerprint": doc["rig_fingerprint"], "step": step, "phase": current["phase"],
-            "model": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
-            "optimizer": None if opt is None else opt.state_dict(),
-            "numpy_rng": rng.bit_generator.state, "noise_rng": noise_gen.get_state(),
-            "saved": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        })
+    def draw():
+        batch = sample_training_batch(rig, cfg.k, rng, sampling, out=buf)
+        return batch.lumitexels, batch.view_spec
 
-    bar = None
-    if progress and step < end_step:
-        from tqdm import tqdm
-
-        bar = tqdm(total=total, initial=step, unit="step", dynamic_ncols=True, desc="train")
-    win_loss, win_main, win_n, win_t0 = 0.0, 0.0, 0, time.perf_counter()
-    try:
-        with _DeferredInterrupt() as intr, open(log_path, "a") as log:
-            for ph in PHASES:
-                lo, hi = bounds[ph]
-                if step >= hi or step >= end_step:
-                    continue
-                opt = _make_optimizer(_phase_params(net, ph), cfg.lr)
-                if opt_state is not None and ckpt_phase == ph and step > lo:
-                    opt.load_state_dict(opt_state)
-                opt_state = None
-                current.update(phase=ph, opt=opt)
-                while step < min(hi, end_step):
-                    batch = sample_training_batch(rig, cfg.k, rng, sampling, out=buf)
-                    x = torch.from_numpy(batch.lumitexels).to(device)
-                    v = torch.from_numpy(batch.view_spec).to(device)
-                    loss, main = _phase_loss(net, ph, x, v, cfg)
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-                    step += 1
-                    lv, mv = loss.item(), main.item()
-                    if not math.isfinite(lv):
-                        raise LumimvsError(f"training diverged at step {step} (phase {ph}): loss is {lv}; "
-                                           f"the last good state is {ckpt_path}")
-                    win_loss += lv
-                    win_main += mv
-                    win_n += 1
-                    if step % cfg.log_every == 0 or step == hi or step == end_step:
-                        dt = time.perf_counter() - win_t0
-                        rec = {"step": step, "phase": ph, "loss": win_loss / win_n, "l_main": win_main / win_n,
-                               "steps_per_s": win_n / dt if dt > 0 else None, "n": win_n,
-                               "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
-                        log.write(json.dumps(rec) + "\n")
-                        log.flush()
-                        if bar is not None:
-                            bar.set_postfix(phase=ph, loss=f"{rec['loss']:.2f}",
-                                            steps_s=f"{rec['steps_per_s']:.1f}" if rec["steps_per_s"] else "-")
-                        win_loss, win_main, win_n, win_t0 = 0.0, 0.0, 0, time.perf_counter()
-                    if bar is not None:
-                        bar.update(1)
-                    if step % cfg.checkpoint_every == 0:
-                        checkpoint()
-                    if intr.hit:
-                        raise _CleanStop
-        checkpoint()
-    except _CleanStop:
-        checkpoint()
-        if bar is not None:
-            bar.close()
-            bar = None
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-
+    phase_steps = cfg.phase_steps()
+    total = cfg.total_steps
+    step = train_phases(net, cfg, phase_steps, draw, step=step, ckpt_phase=ckpt_phase, opt_state=opt_state,
+                        rng=rng, noise_gen=noise_gen, ckpt_path=ckpt_path, log_path=log_path,
+                        ckpt_extra={"config": doc["config"], "rig_fingerprint": doc["rig_fingerprint"]},
+                        stop_at=stop_at, device=device, progress=progress, desc="train")
     if step < total:
         return out_dir
 
