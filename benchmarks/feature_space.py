@@ -221,7 +221,7 @@ def main(argv=None):
         card = net.card
         results[name] = {"intensity_r2": r2, "polar_r2": r2_polar, "twins": twins, "pca3_explained": explained,
                          "dims": int(f.shape[1]), "model": sources.get(name, sources["two-branch network"]),
-                         "steps": card.get("steps", {}).get("total"), "heldout_l_main": card.get("heldout_loss", {}).get("l_main")}
+                         "steps": (lambda st: st.get("total_with_init", st.get("total")))(card.get("steps", {})), "heldout_l_main": card.get("heldout_loss", {}).get("l_main")}
         rows.append({"features": name, "d": f.shape[1], "steps": results[name]["steps"],
                      "L_main": f"{results[name]['heldout_l_main']:.2f}" if results[name]["heldout_l_main"] else "-",
                      "intensity R^2": f"{r2:.2f}", "polar R^2": f"{r2_polar:.2f}", "twins": f"{100 * twins:.1f} %",
