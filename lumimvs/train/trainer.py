@@ -614,10 +614,10 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
         if ckpt_path.exists():
             ckpt = load_checkpoint(ckpt_path)
             _check_same_config(ckpt_path, ckpt["config"], doc["config"], "configuration")
-    elif overwrite:
-        clear_run(paths)
     if cfg.init is not None:  # which weights the run started from, fixed when it first starts
-        doc["init_model"] = saved["init_model"] if resume and "init_model" in saved else _init_record(cfg.init)
+        doc["init_model"] = saved["init_model"] if resume and "init_model" in saved else _init_record(cfg.init, cfg.network)
+    if overwrite:  # only once every check has passed
+        clear_run(paths)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(cfg_path, doc)
 
@@ -652,29 +652,30 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
     return out_dir
 
 
-def _init_record(spec: str) -> dict[str, Any]:
-    """What the model folder ``spec`` is: path, weights checksum, steps, held-out loss (from its card)."""
+def _init_record(spec: str, netcfg: NetworkConfig) -> dict[str, Any]:
+    """What the model folder ``spec`` is (path, weights checksum, steps, held-out loss, from its card),
+    checked before the run writes anything: ``FormatError`` naming its card if its network is not
+    ``netcfg``."""
     from lumimvs.model.network import read_model_card
 
     folder = resolve_model_dir(spec)
     card = read_model_card(folder)
+    want, have = netcfg.to_dict(), card["config"]
+    diff = sorted(k for k in want if k != "noise_sigma" and want[k] != have.get(k))
+    if diff:
+        raise FormatError(folder / "model.json", "config", "its network is not this run's ("
+                          + "; ".join(f"{k}: {have.get(k)!r} there, {want[k]!r} here" for k in diff[:4]) + ")")
     return {"model": str(spec), **{key: card.get(key) for key in ("weights_sha256", "steps", "heldout_loss", "trained")}}
 
 
 def _load_init(net: FeatureNet, cfg: TrainConfig, record: dict[str, Any]) -> None:
     """Start ``net`` from the weights of the model folder ``cfg.init``; ``FormatError`` naming its
-    card if its network is not this run's or its weights are not those the run recorded."""
+    card if they are not the weights the run recorded (``_init_record``)."""
     folder = resolve_model_dir(cfg.init)
     src = load_model(folder)
-    card = folder / "model.json"
     if src.card.get("weights_sha256") != record.get("weights_sha256"):
-        raise FormatError(card, "weights_sha256", f"is not the {record.get('weights_sha256')!r} this run started from "
-                          "(the model was replaced since); start a new run")
-    want, have = cfg.network.to_dict(), src.config.to_dict()
-    diff = sorted(k for k in want if k != "noise_sigma" and want[k] != have.get(k))
-    if diff:
-        raise FormatError(card, "config", "its network is not this run's ("
-                          + "; ".join(f"{k}: {have.get(k)!r} there, {want[k]!r} here" for k in diff[:4]) + ")")
+        raise FormatError(folder / "model.json", "weights_sha256", f"is not the {record.get('weights_sha256')!r} "
+                          "this run started from (the model was replaced since); start a new run")
     net.load_state_dict(src.state_dict(), strict=True)
 
 

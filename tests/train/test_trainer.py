@@ -266,6 +266,7 @@ def test_fine_tuning_starts_from_the_init_model(tmp_path, reference):
     other = small_cfg(init=str(base), network={"m_sensitive": 2})
     with pytest.raises(FormatError, match="m_sensitive"):
         run(other, tmp_path / "bad", progress=False)
+    assert not (tmp_path / "bad").exists()  # refused before anything is written
 
 
 def test_fine_tuning_refuses_a_replaced_init_model(tmp_path, reference):
