@@ -51,6 +51,19 @@ class SamplingConfig:
     occluder_offset_range: tuple[float, float] = (-0.8, 0.8)
     """Range of the cap offset ``c``: -0.8 leaves only a narrow cone of sky (the bottom of a deep
     bowl), 0.8 hides a small cap (a nearby bump)."""
+    metal_share: float = 0.0
+    """Share of the points redrawn from a brushed-metal prior (0 = none, the paper's generator):
+    ``metal_rho_d_range``, ``metal_rho_s_range``, ``alpha_x`` log-uniform in ``metal_alpha_x_range``
+    (across the brushing) and ``alpha_y`` in ``metal_alpha_y_range`` (along it). In the paper's
+    generator such materials (dark, shiny, strongly anisotropic) are ~3.5 % of the points."""
+    metal_rho_d_range: tuple[float, float] = (0.0, 0.1)
+    """Diffuse albedo of the brushed-metal points (uniform)."""
+    metal_rho_s_range: tuple[float, float] = (1.0, 10.0)
+    """Specular albedo of the brushed-metal points (uniform)."""
+    metal_alpha_x_range: tuple[float, float] = (0.006, 0.05)
+    """Sharp GGX roughness of the brushed-metal points (log-uniform)."""
+    metal_alpha_y_range: tuple[float, float] = (0.1, 0.5)
+    """Blurred GGX roughness of the brushed-metal points (log-uniform)."""
     noise_sigma: float = 0.0
     """Multiplicative noise N(1, sigma) on every lumitexel entry (0 = none). The network's own
     measurement noise is applied by its pattern layer; this one is for robustness studies."""
@@ -104,11 +117,15 @@ def sample_points(rng: np.random.Generator, k: int, rig: Rig, cfg: SamplingConfi
         if not bad.any():
             break
         alpha[bad] = np.exp(rng.uniform(log_lo, log_hi, size=(int(bad.sum()), 2)))
-    return SurfacePoints(
-        position=pos, normal=n, tangent=tangent,
-        rho_d=rng.uniform(*cfg.rho_d_range, size=k), rho_s=rng.uniform(*cfg.rho_s_range, size=k),
-        alpha_x=alpha[:, 0], alpha_y=alpha[:, 1],
-    )
+    rho_d, rho_s = rng.uniform(*cfg.rho_d_range, size=k), rng.uniform(*cfg.rho_s_range, size=k)
+    if cfg.metal_share > 0:  # drawn only then, so that the paper's generator keeps its random stream
+        m = np.flatnonzero(rng.random(k) < cfg.metal_share)
+        rho_d[m] = rng.uniform(*cfg.metal_rho_d_range, size=len(m))
+        rho_s[m] = rng.uniform(*cfg.metal_rho_s_range, size=len(m))
+        for col, (lo_a, hi_a) in enumerate((cfg.metal_alpha_x_range, cfg.metal_alpha_y_range)):
+            alpha[m, col] = np.exp(rng.uniform(np.log(lo_a), np.log(hi_a), size=len(m)))
+    return SurfacePoints(position=pos, normal=n, tangent=tangent, rho_d=rho_d, rho_s=rho_s,
+                         alpha_x=alpha[:, 0], alpha_y=alpha[:, 1])
 
 
 def led_directions_object_frame(points: SurfacePoints, theta: np.ndarray, rig: Rig) -> np.ndarray:

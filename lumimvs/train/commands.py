@@ -61,6 +61,8 @@ def register(cli: click.Group) -> None:
                   help="Train a single-branch model (Table-1 ablation); default both.")
     @click.option("--occlusion", type=click.FloatRange(0, 1), default=None,
                   help="Share of training points self-shadowed by a random occluder (default 0, the paper's generator).")
+    @click.option("--metal-share", type=click.FloatRange(0, 1), default=None,
+                  help="Share of training points given a dark, shiny, anisotropic (brushed-metal) material (default 0, the paper's generator).")
     @click.option("--init", "init_model", metavar="MODEL", default=None,
                   help="Fine-tune: start from this model folder (or 'default'); --steps then all go to the joint phase.")
     @click.option("--seed", type=click.IntRange(min=0), default=None, help="Seed (default 0).")
@@ -73,7 +75,7 @@ def register(cli: click.Group) -> None:
     @click.option("--overwrite", is_flag=True, help="Delete the run in --out and start over.")
     @click.option("--quiet", is_flag=True, help="No progress bar.")
     def train(rig_spec, out, steps, steps_sensitive, steps_insensitive, steps_joint, k, lr, lam, m_sensitive,
-              m_insensitive, branch, occlusion, init_model, seed, device, threads, checkpoint_every, log_every, eval_batches, resume,
+              m_insensitive, branch, occlusion, metal_share, init_model, seed, device, threads, checkpoint_every, log_every, eval_batches, resume,
               overwrite, quiet):
         """Train the photometric feature transform for a rig (pre-train each branch, then jointly).
 
@@ -105,7 +107,8 @@ def register(cli: click.Group) -> None:
             d.update(split_steps(steps, net.get("branch", "both")) if d.get("init") is None
                      else {"steps_sensitive": 0, "steps_insensitive": 0, "steps_joint": steps})
         for key, val in (("steps_sensitive", steps_sensitive), ("steps_insensitive", steps_insensitive),
-                         ("steps_joint", steps_joint), ("k", k), ("lr", lr), ("lam", lam), ("occlusion", occlusion), ("seed", seed),
+                         ("steps_joint", steps_joint), ("k", k), ("lr", lr), ("lam", lam), ("occlusion", occlusion),
+                         ("metal_share", metal_share), ("seed", seed),
                          ("device", device), ("threads", threads), ("checkpoint_every", checkpoint_every),
                          ("log_every", log_every), ("eval_batches", eval_batches)):
             if val is not None:
@@ -138,8 +141,10 @@ def register(cli: click.Group) -> None:
     @click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N].")
     @click.option("--occlusion", type=click.FloatRange(0, 1), default=0.0, show_default=True,
                   help="Share of held-out points self-shadowed by a random occluder (0: the paper's measure).")
+    @click.option("--metal-share", type=click.FloatRange(0, 1), default=0.0, show_default=True,
+                  help="Share of held-out points with a brushed-metal material (0: the paper's measure).")
     @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON (the last line).")
-    def evaluate_model_cmd(model_dir, rig_spec, batches, k, branch, device, occlusion, as_json):
+    def evaluate_model_cmd(model_dir, rig_spec, batches, k, branch, device, occlusion, metal_share, as_json):
         """Held-out L_main of a model (the paper's Table 1; uninformative features: about 80.5 at k = 25)."""
         from lumimvs.render.sampling import SamplingConfig
         from lumimvs.train.evaluate import evaluate_model
@@ -149,16 +154,16 @@ def register(cli: click.Group) -> None:
         dev = resolve_device(device)
         try:
             res = evaluate_model(net.to(dev), rig, n_batches=batches, k=k, branch=branch, device=dev,
-                                 sampling=SamplingConfig(occlusion=occlusion))
+                                 sampling=SamplingConfig(occlusion=occlusion, metal_share=metal_share))
         except ValueError as e:
             raise LumimvsError(f"{model_dir}: {e}") from None
         res["model"] = str(model_dir)
-        res["occlusion"] = occlusion
+        res["occlusion"], res["metal_share"] = occlusion, metal_share
         if as_json:
             click.echo(json.dumps(res))
         else:
             click.echo(f"L_main = {res['l_main']:.2f} +- {res['stderr']:.2f} (k = {k}, {batches} batches, "
-                       f"branch {res['branch']}, rig {rig.name}, occlusion {occlusion:g})")
+                       f"branch {res['branch']}, rig {rig.name}, occlusion {occlusion:g}, metal share {metal_share:g})")
 
     @cli.command("snapshot")
     @click.option("--run", "run_dir", type=click.Path(path_type=Path), required=True, help="Training run folder.")

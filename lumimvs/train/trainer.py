@@ -136,6 +136,11 @@ class TrainConfig:
     """Share of the training points self-shadowed by a random occluder fixed in the object frame
     (``lumimvs.render.sampling.SamplingConfig.occlusion``; 0 = the paper's unoccluded generator)."""
 
+    metal_share: float = 0.0
+    """Share of the training points whose material is redrawn from a brushed-metal prior (dark,
+    shiny, strongly anisotropic; ``lumimvs.render.sampling.SamplingConfig.metal_share``; 0 = the
+    paper's generator)."""
+
     init: str | None = None
     """A model folder (or ``default``) whose weights start the run instead of a random
     initialisation: fine-tuning. Its network configuration must equal this run's."""
@@ -221,6 +226,8 @@ class TrainConfig:
             bad("noise_sigma", f"must be in [0, 1), got {self.noise_sigma!r}")
         if isinstance(self.occlusion, bool) or not (isinstance(self.occlusion, (int, float)) and 0 <= self.occlusion <= 1):
             bad("occlusion", f"must be in [0, 1], got {self.occlusion!r}")
+        if isinstance(self.metal_share, bool) or not (isinstance(self.metal_share, (int, float)) and 0 <= self.metal_share <= 1):
+            bad("metal_share", f"must be in [0, 1], got {self.metal_share!r}")
         if self.init is not None and (not isinstance(self.init, str) or not self.init):
             bad("init", f"must be a model folder, 'default' or null, got {self.init!r}")
         if not isinstance(self.device, str) or not (self.device in ("auto", "cpu") or self.device.startswith("cuda")):
@@ -364,7 +371,7 @@ def _phase_loss(net: FeatureNet, phase: str, x: torch.Tensor, v: torch.Tensor, c
 
 
 #: Fields added after runs were first saved: an older run's config without them had their default.
-_LATER_FIELDS = {"occlusion": 0.0, "init": None}
+_LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0}
 
 
 def _comparable(d: dict[str, Any]) -> dict[str, Any]:
@@ -633,7 +640,7 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
     trim_log(log_path, step, resume)
 
     buf = np.empty((2 * cfg.k, 1, rig.n_leds), np.float32)
-    sampling = SamplingConfig(occlusion=float(cfg.occlusion))
+    sampling = SamplingConfig(occlusion=float(cfg.occlusion), metal_share=float(cfg.metal_share))
 
     def draw():
         batch = sample_training_batch(rig, cfg.k, rng, sampling, out=buf)

@@ -110,3 +110,19 @@ def test_random_occluders_spare_the_camera():
     assert 0.6 < occluded.mean() < 0.76  # binomial(500, 0.7), less the few redrawn too often
     assert np.all(np.einsum("pvi,pi->pv", cam[occluded], axis[occluded]) <= offset[occluded, None])
     assert np.all(offset[~occluded] > 1) and np.all(np.abs(offset[occluded]) <= 0.8)
+
+
+def test_metal_share_redraws_that_share_from_the_metal_prior():
+    plain = sample_points(np.random.default_rng(5), 20000, RIG)
+    mixed = sample_points(np.random.default_rng(5), 20000, RIG, SamplingConfig(metal_share=0.3))
+    np.testing.assert_array_equal(plain.normal, mixed.normal)  # only the materials are redrawn
+    metal = (mixed.rho_d != plain.rho_d)
+    assert abs(metal.mean() - 0.3) < 0.015
+    assert mixed.rho_d[metal].max() <= 0.1 and mixed.rho_s[metal].min() >= 1
+    assert mixed.alpha_x[metal].max() <= 0.05 and mixed.alpha_y[metal].min() >= 0.1
+    assert abs(np.median(np.log(mixed.alpha_y[metal])) - np.log(np.sqrt(0.1 * 0.5))) < 0.05  # log-uniform
+    np.testing.assert_array_equal(mixed.alpha_x[~metal], plain.alpha_x[~metal])
+    # by the paper's generator, such materials are ~3.5 % of the points
+    paper = (plain.rho_d <= 0.1) & (plain.rho_s >= 1) & (
+        ((plain.alpha_x <= 0.05) & (plain.alpha_y >= 0.1)) | ((plain.alpha_y <= 0.05) & (plain.alpha_x >= 0.1)))
+    assert 0.025 < paper.mean() < 0.045
