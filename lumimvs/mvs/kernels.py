@@ -5,7 +5,8 @@ docstring of ``patchmatch`` for the rules), computed per (pixel, hypothesis) in 
 reference-window statistics of a pixel once, then per hypothesis and source the plane-induced
 homography, the bilinear (zero-padded) source samples inside the window loop and the weighted
 sums of the multi-channel NCC, the centre validity tests and, in the geometric pass, the
-forward-backward term, and finally the mean of the ``top_k`` smallest per-source costs.
+forward-backward term, and finally the mean of the ``top_k`` smallest per-source costs (or, with
+per-pixel view selection, of the first hypothesis' ``top_k`` sources).
 
 Differences from the torch path are float rounding only: the kernel accumulates in float64 (the
 torch path in the images' dtype), samples at pixel coordinates (``grid_sample`` goes through the
@@ -268,9 +269,10 @@ def _hyp_sources(ref, srcp, S, H, W, C, src_mask, has_mask, src_depth, geometric
 @nb.njit(parallel=True, cache=True, fastmath=_FM)
 def multiview_costs(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric, K, Kinv, R, t, centers, offy, offx,
                     spatial, color_norm, y, x, depth, normal, active, cos_min_tri, min_variance, mean_norm, top_k,
-                    regularizer, geom_max_cost, out):
+                    cost_max, shared, regularizer, geom_max_cost, out):
     """``out (M, P)``: multi-view cost of hypothesis ``m`` (``depth (M, P)``, ``normal (M, P, 3)``) at
-    pixel ``(y[p], x[p])``; where ``active[m, p]`` is false the entry is left untouched."""
+    pixel ``(y[p], x[p])``; where ``active[m, p]`` is false the entry is left untouched. With
+    ``shared`` the k best sources of hypothesis 0 (which must be active) serve every hypothesis."""
     C = ref.shape[2]
     N = offy.shape[0]
     Mh, P = depth.shape
@@ -288,6 +290,7 @@ def multiview_costs(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric
         cost_s = np.empty(S)
         cos_s = np.empty(S)
         fb_s = np.empty(S)
+        order = np.empty(S, np.int64)
         cy, cx = y[p], x[p]
         nin, var_r = _ref_window(ref, cy, cx, offy, offx, spatial, color_norm, qxs, qys, qxf, qyf, ws, wrc, mr)
         for m in range(Mh):
@@ -296,20 +299,28 @@ def multiview_costs(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric
             _hyp_sources(ref, srcp, S, H, W, C, src_mask, has_mask, src_depth, geometric, K, Kinv, R, t, centers,
                          cy, cx, depth[m, p], normal[m, p, 0], normal[m, p, 1], normal[m, p, 2], nin, qxs, qys, qxf, qyf,
                          ws, wrc, mr, var_r, cos_min_tri, min_variance, mean_norm, cost_s, cos_s, fb_s, tb, tw)
+            for s in range(S):
+                cost_s[s] = min(cost_s[s], cost_max)
             if geometric:
                 for s in range(S):
                     cost_s[s] += regularizer * min(fb_s[s], geom_max_cost)
-            # mean of the k smallest (partial selection sort)
             tot = 0.0
-            for j in range(k):
-                b = j
-                for i in range(j + 1, S):
-                    if cost_s[i] < cost_s[b]:
-                        b = i
-                tmp = cost_s[j]
-                cost_s[j] = cost_s[b]
-                cost_s[b] = tmp
-                tot += cost_s[j]
+            if shared and m > 0:  # hypothesis 0's sources
+                for j in range(k):
+                    tot += cost_s[order[j]]
+            else:  # the k smallest: a stable partial selection sort of the indices (ties: lower index first)
+                for i in range(S):
+                    order[i] = i
+                for j in range(k):
+                    b = j
+                    for i in range(j + 1, S):
+                        if cost_s[order[i]] < cost_s[order[b]]:
+                            b = i
+                    tmp = order[b]
+                    for i in range(b, j, -1):  # shift, not swap, to keep the rest in index order
+                        order[i] = order[i - 1]
+                    order[j] = tmp
+                    tot += cost_s[tmp]
             out[m, p] = tot / k
 
 
@@ -334,6 +345,7 @@ def source_details(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric,
         cost_s = np.empty(S)
         cos_s = np.empty(S)
         fb_s = np.empty(S)
+        order = np.empty(S, np.int64)
         cy, cx = y[p], x[p]
         nin, var_r = _ref_window(ref, cy, cx, offy, offx, spatial, color_norm, qxs, qys, qxf, qyf, ws, wrc, mr)
         _hyp_sources(ref, srcp, S, H, W, C, src_mask, has_mask, src_depth, geometric, K, Kinv, R, t, centers,
@@ -384,6 +396,8 @@ class KernelInputs:
         self.min_variance = float(cfg.min_variance)
         self.mean_norm = float(ctx.mean_norm)
         self.top_k = int(cfg.top_k_views)
+        self.cost_max = MAX_COST if cfg.cost_truncation is None else float(cfg.cost_truncation)
+        self.shared = cfg.view_selection == "pixel"
         self.regularizer = float(cfg.geom_consistency_regularizer)
         self.geom_max_cost = float(cfg.geom_consistency_max_cost)
         self.S, self.H, self.W = S, H, W
@@ -424,7 +438,7 @@ def hypothesis_costs(ki: KernelInputs, y, x, depth, normal, active=None):
     out = np.full((M, P), np.inf)
     if P:
         multiview_costs(*ki.common(), yy, xx, d, n, act, ki.cos_min_tri, ki.min_variance, ki.mean_norm, ki.top_k,
-                        ki.regularizer, ki.geom_max_cost, out)
+                        ki.cost_max, ki.shared, ki.regularizer, ki.geom_max_cost, out)
     res = torch.from_numpy(out).to(depth.dtype)
     return res[0] if single else res
 

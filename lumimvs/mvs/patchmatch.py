@@ -162,6 +162,16 @@ class PatchMatchConfig:
     completeness at 1 mm 76.0 / 61.5 % with 4 sources (top 2), 77.8 / 74.0 % with 6 (top 3)."""
     top_k_views: int = 3
     """Multi-view cost = mean of the k best per-source costs (lumimvs; replaces view selection)."""
+    view_selection: str = "hypothesis"
+    """Whose k best sources make the mean: ``"hypothesis"`` -- each hypothesis its own (lumimvs'
+    first rule); ``"pixel"`` -- those of the pixel's current hypothesis, shared by every
+    hypothesis the pixel tries in a half-pass (COLMAP's view selection is per pixel, too). Per
+    hypothesis, a wrong depth may pick the k sources where it happens to match, which matters
+    when the features are noisy in every view."""
+    cost_truncation: float | None = None
+    """Each source's photometric cost is clamped at this before the top-k mean (lumimvs; ``None``:
+    no clamp, i.e. the maximum cost 2). A clamped source (occluded, or seen at a grazing angle)
+    costs every hypothesis the same, so it no longer pulls the mean of all sources."""
     propagation_distances: tuple[int, ...] = (1, 5)
     """Odd pixel distances of the up/down/left/right propagation neighbours (lumimvs; Gipuma's pattern)."""
     depth_perturbation: float = 0.1
@@ -191,6 +201,10 @@ class PatchMatchConfig:
                                "(neighbours of the other checkerboard colour)")
         if self.num_iterations < 0 or (self.geom_num_iterations is not None and self.geom_num_iterations < 0):
             raise LumimvsError("PatchMatchConfig: num_iterations and geom_num_iterations must be >= 0")
+        if self.view_selection not in ("hypothesis", "pixel"):
+            raise LumimvsError(f"PatchMatchConfig: view_selection must be 'hypothesis' or 'pixel', got {self.view_selection!r}")
+        if self.cost_truncation is not None and not self.cost_truncation > 0:
+            raise LumimvsError("PatchMatchConfig: cost_truncation must be > 0 (or None: off)")
         if self.top_k_views < 1 or self.num_source_views < 1:
             raise LumimvsError("PatchMatchConfig: num_source_views and top_k_views must be >= 1")
         if (self.depth_min is None) != (self.depth_max is None):
@@ -472,17 +486,26 @@ def _forward_backward(ctx: _Context, s: int, up, vp, valid, x, y) -> torch.Tenso
     return torch.where(ok, err, torch.full_like(err, float("inf")))
 
 
-def aggregate_costs(ctx: _Context, costs: torch.Tensor, fb: torch.Tensor | None) -> torch.Tensor:
-    """Multi-view cost ``(Q,)``: mean of the ``top_k_views`` smallest per-source costs.
+def aggregate_costs(ctx: _Context, costs: torch.Tensor, fb: torch.Tensor | None,
+                    selected: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Multi-view cost ``(Q,)`` of per-source ``costs (S, Q)``: the mean of the ``top_k_views``
+    smallest, or with ``selected (k, Q)`` of those sources. Returns the cost and the sources used.
 
-    In the geometric pass each per-source cost gets ``regularizer * min(fb, max_cost)``.
+    Each per-source cost is clamped at ``cost_truncation``; in the geometric pass it then gets
+    ``regularizer * min(fb, max_cost)``.
     """
     cfg = ctx.cfg
+    if cfg.cost_truncation is not None:
+        costs = costs.clamp(max=cfg.cost_truncation)
     if fb is not None:
         costs = costs + cfg.geom_consistency_regularizer * fb.clamp(max=cfg.geom_consistency_max_cost)
-    k = min(cfg.top_k_views, costs.shape[0])
-    best = torch.topk(costs, k, dim=0, largest=False).values
-    return best.mean(0)
+    if selected is None:
+        k = min(cfg.top_k_views, costs.shape[0])
+        best, selected = torch.sort(costs, dim=0, stable=True)  # ties: the lower source index, as the kernel
+        best, selected = best[:k], selected[:k]
+    else:
+        best = costs.gather(0, selected)
+    return best.mean(0), selected
 
 
 def hypothesis_costs(ctx: _Context, y, x, depth, normal, active=None) -> torch.Tensor:
@@ -490,7 +513,8 @@ def hypothesis_costs(ctx: _Context, y, x, depth, normal, active=None) -> torch.T
     ``(P,)`` / ``(P, 3)`` for one), in pixel chunks of ``chunk_size`` sharing the reference statistics.
 
     ``active (M, P)`` (optional): only these entries are needed; the numba backend skips the others
-    (their value is then ``inf``), the torch backend computes everything."""
+    (their value is then ``inf``), the torch backend computes everything. With ``view_selection =
+    "pixel"`` hypothesis 0 is the pixel's current one and its k best sources serve every hypothesis."""
     if ctx.use_numba:
         from lumimvs.mvs import kernels
 
@@ -505,12 +529,15 @@ def hypothesis_costs(ctx: _Context, y, x, depth, normal, active=None) -> torch.T
     for i in range(0, P, n):
         sl = slice(i, i + n)
         stats = ref_stats(ctx, y[sl], x[sl])
+        selected = None
         for m in range(M):
             if geometric:
                 c, _, fb = source_costs(ctx, y[sl], x[sl], depth[m, sl], normal[m, sl], True, stats)
             else:
                 c, fb = source_costs(ctx, y[sl], x[sl], depth[m, sl], normal[m, sl], False, stats), None
-            out[m, sl] = aggregate_costs(ctx, c, fb)
+            out[m, sl], sel = aggregate_costs(ctx, c, fb, selected)
+            if ctx.cfg.view_selection == "pixel":
+                selected = sel
     return out[0] if single else out
 
 
@@ -571,15 +598,18 @@ def propagate_step(ctx: _Context, depth, normal, cost, color: int, changed: torc
 
 
 def _select(ctx, y, x, depth, normal, cost, cand_d, cand_n, cand_ok) -> None:
+    bd, bn = depth[y, x].clone(), normal[:, y, x].T.clone()
+    shared = ctx.cfg.view_selection == "pixel"
+    if shared:  # the current hypothesis first: its sources serve all, and its cost is re-taken on them
+        cand_d, cand_n, cand_ok = [bd, *cand_d], [bn, *cand_n], [torch.ones_like(cand_ok[0]), *cand_ok]
     M = len(cand_d)
     d = torch.stack(cand_d)  # (M, P)
     n = torch.stack(cand_n)  # (M, P, 3)
     ok = torch.stack(cand_ok)
     c = hypothesis_costs(ctx, y, x, d, n, ok)
     c = torch.where(ok, c, torch.full_like(c, float("inf")))
-    best = cost[y, x].clone()
-    bd, bn = depth[y, x].clone(), normal[:, y, x].T.clone()
-    for m in range(M):  # sequential strict-less keeps the first best (same rule as the reference)
+    best = c[0].clone() if shared else cost[y, x].clone()
+    for m in range(int(shared), M):  # sequential strict-less keeps the first best (same rule as the reference)
         better = c[m] < best
         best = torch.where(better, c[m], best)
         bd = torch.where(better, d[m], bd)

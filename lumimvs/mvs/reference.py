@@ -142,19 +142,26 @@ def reference_source_cost(ref, src, K, src_from_ref, y, x, depth, normal, config
 
 
 def reference_multiview_cost(ref, srcs, K, src_from_refs, y, x, depth, normal, config: PatchMatchConfig,
-                             src_masks=None, src_depths=None, image_rms: float | None = None) -> float:
-    """Mean of the ``top_k_views`` best per-source costs (plus the geometric term with ``src_depths``)."""
+                             src_masks=None, src_depths=None, image_rms: float | None = None,
+                             selected: list[int] | None = None, return_selected: bool = False):
+    """Mean of the ``top_k_views`` best per-source costs, each clamped at ``cost_truncation`` (plus
+    the geometric term with ``src_depths``); with ``selected``, the mean over those sources.
+    ``return_selected``: also return the sources used (ties: the lower index)."""
     costs = []
     for i, (src, rel) in enumerate(zip(srcs, src_from_refs)):
         m = None if src_masks is None else src_masks[i]
         sd = None if src_depths is None else src_depths[i]
         c, _, fb = reference_source_cost(ref, src, K, rel, y, x, depth, normal, config, m, sd, image_rms)
+        if config.cost_truncation is not None:
+            c = min(c, config.cost_truncation)
         if src_depths is not None:
             c += config.geom_consistency_regularizer * min(fb, config.geom_consistency_max_cost)
         costs.append(c)
-    costs.sort()
-    k = min(config.top_k_views, len(costs))
-    return sum(costs[:k]) / k
+    if selected is None:
+        k = min(config.top_k_views, len(costs))
+        selected = sorted(range(len(costs)), key=lambda i: costs[i])[:k]  # sorted() is stable
+    cost = sum(costs[i] for i in selected) / len(selected)
+    return (cost, selected) if return_selected else cost
 
 
 def reference_propagation_step(ref, srcs, K, src_from_refs, depth, normal, cost, color: int,
@@ -163,7 +170,8 @@ def reference_propagation_step(ref, srcs, K, src_from_refs, depth, normal, cost,
 
     Every pixel of ``color`` (``(x + y) % 2``) inside ``mask`` tries the plane of each propagation
     neighbour (in ``propagation_neighbours`` order), re-intersected with its own ray; a candidate
-    replaces the current hypothesis only if its cost is strictly smaller.
+    replaces the current hypothesis only if its cost is strictly smaller. With ``view_selection =
+    "pixel"`` the current hypothesis' cost is re-taken and its sources serve every candidate.
     """
     depth, normal, cost = depth.astype(np.float64).copy(), normal.astype(np.float64).copy(), cost.astype(np.float64).copy()
     H, W = depth.shape
@@ -174,6 +182,10 @@ def reference_propagation_step(ref, srcs, K, src_from_refs, depth, normal, cost,
                 continue
             rp = ray(K, x, y)
             best, bd, bn = cost[y, x], depth[y, x], normal[:, y, x].copy()
+            selected = None
+            if config.view_selection == "pixel":  # the current hypothesis' sources serve every candidate
+                best, selected = reference_multiview_cost(ref, srcs, K, src_from_refs, y, x, bd, bn, config,
+                                                          image_rms=image_rms, return_selected=True)
             for dy, dx in propagation_neighbours(config.propagation_distances):
                 ny, nx = y + dy, x + dx
                 if not (0 <= ny < H and 0 <= nx < W) or old_d[ny, nx] <= 0:
@@ -186,7 +198,8 @@ def reference_propagation_step(ref, srcs, K, src_from_refs, depth, normal, cost,
                 dp = (nq @ Xq) / den
                 if not dmin <= dp <= dmax:
                     continue
-                c = reference_multiview_cost(ref, srcs, K, src_from_refs, y, x, dp, nq, config, image_rms=image_rms)
+                c = reference_multiview_cost(ref, srcs, K, src_from_refs, y, x, dp, nq, config, image_rms=image_rms,
+                                             selected=selected)
                 if c < best:
                     best, bd, bn = c, dp, nq.copy()
             cost[y, x], depth[y, x], normal[:, y, x] = best, bd, bn

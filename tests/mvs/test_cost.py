@@ -79,8 +79,10 @@ def test_multiview_and_geometric_cost(rng, plane_rig):
 
 
 @pytest.mark.parametrize("color", [0, 1])
-def test_propagation_step_equals_reference(rng, plane_rig, color):
-    cfg = pm.PatchMatchConfig(window_radius=2, depth_min=400, depth_max=600, propagation_distances=(1, 3))
+@pytest.mark.parametrize("view_selection, backend", [("hypothesis", "auto"), ("pixel", "numba"), ("pixel", "torch")])
+def test_propagation_step_equals_reference(rng, plane_rig, color, view_selection, backend):
+    cfg = pm.PatchMatchConfig(window_radius=2, depth_min=400, depth_max=600, propagation_distances=(1, 3),
+                              view_selection=view_selection, top_k_views=2, backend=backend)
     K, cams, W, H = plane_rig
     W, H = 20, 14
     K = K.copy()

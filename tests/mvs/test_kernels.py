@@ -1,5 +1,7 @@
 """The numba CPU kernels (``lumimvs.mvs.kernels``) give the torch path's and the reference's costs."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -75,19 +77,27 @@ def test_numba_source_costs_equal_torch_and_reference(rng, plane_rig, C, dtype, 
             assert np.isinf(fb) == bool(torch.isinf(fb_n[s, q]))
 
 
-@pytest.mark.parametrize("geometric", [False, True])
-def test_numba_multiview_costs(rng, plane_rig, geometric):
-    cfg = PatchMatchConfig(window_radius=2, depth_min=300, depth_max=700, top_k_views=2)
+@pytest.mark.parametrize("geometric, top_k, truncation", [(False, 2, None), (True, 2, None), (False, 4, 0.3),
+                                                          (True, 3, 0.5)])
+def test_numba_multiview_costs(rng, plane_rig, geometric, top_k, truncation):
+    cfg = PatchMatchConfig(window_radius=2, depth_min=300, depth_max=700, top_k_views=top_k, cost_truncation=truncation)
     K, W, H, images, masks, depths, ctx, rels = _scene(rng, plane_rig, 3, torch.float64, cfg,
                                                        with_depths=geometric)
     y, x, d, nn = _hypotheses(rng, W, H, 30, torch.float64)
     fast = kn.hypothesis_costs(ctx.kernel_inputs, y, x, d, nn)
     ctx_t = pm._Context([im for im in images], K, plane_rig[1], 0, [1, 2, 3, 4],
-                        PatchMatchConfig(window_radius=2, depth_min=300, depth_max=700, top_k_views=2, backend="torch"),
+                        dataclasses.replace(cfg, backend="torch"),
                         masks=masks, source_depths=depths)
     assert ctx.use_numba and not ctx_t.use_numba
     slow = pm.hypothesis_costs(ctx_t, y, x, d, nn)
     assert torch.allclose(fast, slow, atol=1e-9, rtol=0)
+    if truncation is not None:  # the clamp changes some costs, and bounds the photometric part
+        plain = kn.hypothesis_costs(pm._Context([im for im in images], K, plane_rig[1], 0, [1, 2, 3, 4],
+                                                dataclasses.replace(cfg, cost_truncation=None), masks=masks,
+                                                source_depths=depths).kernel_inputs, y, x, d, nn)
+        assert (fast < plain - 1e-6).any() and (fast <= plain + 1e-12).all()
+        if not geometric:
+            assert (fast <= truncation + 1e-12).all()
     for q in range(30):
         r = reference_multiview_cost(images[0].numpy(), [im.numpy() for im in images[1:]], K, rels, int(y[q]),
                                      int(x[q]), float(d[q]), nn[q].numpy(), cfg,
