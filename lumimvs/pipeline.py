@@ -92,6 +92,10 @@ def load_feature_maps(rec: Path, num_views: int, device) -> tuple[list[torch.Ten
     return images, masks
 
 
+#: PatchMatch options added after reconstructions were first saved: an older patchmatch.json without them had these.
+_LATER_PATCHMATCH_FIELDS = {"view_selection": "hypothesis", "cost_truncation": None}
+
+
 def patchmatch_views(images, masks, K, cams, pm: PatchMatchConfig, rec: Path, overwrite: bool = False,
                      progress: bool = True) -> Path:
     """The photometric pass over every view, then (``pm.geom_consistency``) the geometric pass,
@@ -107,7 +111,8 @@ def patchmatch_views(images, masks, K, cams, pm: PatchMatchConfig, rec: Path, ov
 
     settings = rec / "mvs" / "patchmatch.json"
     if settings.exists() and not overwrite:
-        check_same_settings(settings, json.loads(settings.read_text()), pm.to_dict(), ("backend", "chunk_size"))
+        old = {**_LATER_PATCHMATCH_FIELDS, **json.loads(settings.read_text())}
+        check_same_settings(settings, old, pm.to_dict(), ("backend", "chunk_size"))
     else:
         if not overwrite and any(any((d / "depth").glob("*.npy")) for d in (photo_dir, geo_dir)):
             raise LumimvsError(f"{rec / 'mvs'}: depth maps without {settings.name} (made by an older lumimvs, settings "

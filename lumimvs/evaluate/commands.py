@@ -23,6 +23,13 @@ def register(cli: click.Group) -> None:
 @click.option("--window-step", type=int, default=None, help="PatchMatch window step (lumimvs default 2, COLMAP 1).")
 @click.option("--iterations", type=int, default=None, help="PatchMatch iterations (COLMAP default 5).")
 @click.option("--source-views", type=int, default=None, help="PatchMatch source views per view (lumimvs default 6).")
+@click.option("--top-k-views", type=click.IntRange(min=1), default=None,
+              help="Mean of the k best per-source costs (lumimvs default 3; the brushed torus prefers all of them, "
+                   "the other scenes 3: docs/results.md).")
+@click.option("--view-selection", type=click.Choice(["hypothesis", "pixel"]), default=None,
+              help="Whose k best sources count: each hypothesis' own (default) or the pixel's current hypothesis'.")
+@click.option("--cost-truncation", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Clamp each source's cost at this before the mean (default: no clamp).")
 @click.option("--mean-sigma", type=float, default=None,
               help="Window-mean term of the cost, relative to the image RMS; 0: NCC only (COLMAP). "
                    "Default: 0.5 for learned features, 0 for photos.")
@@ -31,8 +38,8 @@ def register(cli: click.Group) -> None:
                    "for ~0.5 points of completeness (docs/results.md).")
 @click.option("--no-geom", is_flag=True, help="Skip the geometric-consistency pass.")
 @click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
-def reconstruct(capture, out, method, model, device, window_radius, window_step, iterations, source_views, mean_sigma,
-                geom_iterations, no_geom, overwrite):
+def reconstruct(capture, out, method, model, device, window_radius, window_step, iterations, source_views, top_k_views,
+                view_selection, cost_truncation, mean_sigma, geom_iterations, no_geom, overwrite):
     """Capture -> features -> PatchMatch -> fusion: writes OUT/points.ply (object frame, mm).
 
     --method oracle matches view-invariant texture made from a simulated capture's ground truth:
@@ -42,7 +49,8 @@ def reconstruct(capture, out, method, model, device, window_radius, window_step,
     from lumimvs.pipeline import ReconstructConfig, run
 
     given = {"window_radius": window_radius, "window_step": window_step, "num_iterations": iterations,
-             "num_source_views": source_views, "mean_sigma": mean_sigma, "geom_num_iterations": geom_iterations}
+             "num_source_views": source_views, "top_k_views": top_k_views, "view_selection": view_selection,
+             "cost_truncation": cost_truncation, "mean_sigma": mean_sigma, "geom_num_iterations": geom_iterations}
     pm = {k: v for k, v in given.items() if v is not None}  # the rest: PatchMatchConfig's defaults
     if no_geom:
         pm["geom_consistency"] = False

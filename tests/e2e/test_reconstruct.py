@@ -36,6 +36,10 @@ def test_fullon_reconstruction_of_a_textured_object(textured_capture, tmp_path, 
     # rerun: every stage is found finished, the points are rewritten identically
     before = ply.read_bytes()
     assert run(cfg, textured_capture, tmp_path / "rec", progress=False).read_bytes() == before
+    settings = tmp_path / "rec" / "mvs" / "patchmatch.json"  # as an older lumimvs wrote it, without later options
+    old = json.loads(settings.read_text())
+    settings.write_text(json.dumps({k: v for k, v in old.items() if k not in ("view_selection", "cost_truncation")}))
+    assert run(cfg, textured_capture, tmp_path / "rec", progress=False).read_bytes() == before
     # ... but not with other settings: the folder's maps and features were made with these
     other = ReconstructConfig(features=FeatureConfig(method="fullon"), patchmatch=PatchMatchConfig(window_radius=2, num_iterations=3))
     with pytest.raises(LumimvsError, match=r"patchmatch.json: made with other settings \(window_radius: 3 -> 2\)"):
@@ -63,3 +67,13 @@ def test_evaluate_errors(textured_capture, tmp_path, capsys):
     write_points_ply(tmp_path / "one.ply", np.zeros((1, 3)))
     assert main(["evaluate", str(tmp_path / "one.ply"), "--gt", str(tmp_path)]) == 2
     assert "gt" in capsys.readouterr().err
+
+
+def test_reconstruct_cli_passes_the_source_rules(textured_capture, tmp_path):
+    rec = tmp_path / "rec"
+    assert main(["reconstruct", str(textured_capture), "--out", str(rec), "--method", "fullon", "--window-radius", "3",
+                 "--iterations", "3", "--top-k-views", "2", "--view-selection", "pixel",
+                 "--cost-truncation", "1.5"]) == 0
+    pm = json.loads((rec / "reconstruct.json").read_text())["patchmatch"]
+    assert (pm["top_k_views"], pm["view_selection"], pm["cost_truncation"]) == (2, "pixel", 1.5)
+    assert main(["reconstruct", str(textured_capture), "--out", str(tmp_path / "r2"), "--view-selection", "best"]) == 2
