@@ -7,7 +7,8 @@
 
 Captures and reconstructions are cached under ``--out`` (reruns resume; the layout is the demo's,
 so ``--out`` can point at a demo folder: ``OUT/0.125-24v/glossy-blob`` -> ``out/demo``). Prints a markdown table
-(paste it into docs/results.md), writes ``benchmarks/results/quality.json``, and ends with the line
+(paste it into docs/results.md), writes ``benchmarks/results/quality.json`` (``quality-quick.json``
+with ``--quick``, so that a smoke run does not replace the full table's record), and ends with the line
 ``{"tau": 1.0, "results": {SCENE: {METHOD: {"accuracy": a, "completeness": c, "fscore": f}}}}``.
 ``--quick``: 1/32 scale (128 x 94), 12 views, no shadows, window radius 3, 3 iterations, taus
 2.5 / 5 mm (a pixel is ~2.4 mm there).
@@ -74,7 +75,7 @@ def main(argv=None):
     tau = 1.0 if 1.0 in taus else taus[0]
     line = {"tau": tau, "results": {s: headline(r, tau) for s, r in results.items()}}
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "quality.json").write_text(json.dumps({
+    (RESULTS / ("quality-quick.json" if args.quick else "quality.json")).write_text(json.dumps({
         **line, "full": results, "robustness": {str(k): v for k, v in robustness.items()}, "config": base,
         "quick": args.quick, "seconds": time.perf_counter() - t0, "machine": machine(), "date": time.strftime("%Y-%m-%d"),
     }, indent=2) + "\n")
