@@ -216,3 +216,9 @@ def test_supersample_all_is_the_box_filter_of_a_finer_camera():
     np.testing.assert_allclose(box.photos[full], blocks.mean(axis=(1, 3))[full], rtol=1e-4, atol=1e-6 * box.photos.max())
     assert np.abs(centre.photos[full] - box.photos[full]).max() > 0.01 * box.photos.max()  # it changes something
     np.testing.assert_array_equal(box.mask, centre.mask)
+
+
+def test_supersample_all_without_sub_pixel_rays_is_refused(tmp_path):
+    with pytest.raises(Exception, match="supersample must be >= 1, and >= 2 with supersample_all"):
+        run(SimulateConfig(**{**SMALL, "supersample": 1, "supersample_all": True}), tmp_path / "cap", progress=False)
+    assert not (tmp_path / "cap").exists()
