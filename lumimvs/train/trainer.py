@@ -703,7 +703,8 @@ def _save_final(net, rig, cfg, doc, phase_steps, step, model_dir, device, snapsh
     }
     if "init_model" in doc:
         card["init_model"] = doc["init_model"]
-        before = (doc["init_model"].get("steps") or {}).get("total")
+        init_steps = doc["init_model"].get("steps") or {}
+        before = init_steps.get("total_with_init", init_steps.get("total"))  # a fine-tune of a fine-tune counts both
         if isinstance(before, int):  # the fine-tuned model's whole training, its init's steps included
             card["steps"]["total_with_init"] = before + step
     if snapshot_of is not None:

@@ -262,6 +262,10 @@ def test_fine_tuning_starts_from_the_init_model(tmp_path, reference):
         tmp_path / "ft", progress=False)
     tuned = weights(tmp_path / "ft")
     assert any(not torch.equal(tuned[k], weights(reference)[k]) for k in tuned)
+    # a fine-tune of the fine-tune counts every step since the random initialisation
+    run(small_cfg(init=str(tmp_path / "ft" / "model"), steps_sensitive=0, steps_insensitive=0, steps_joint=2),
+        tmp_path / "ft2", progress=False)
+    assert load_model(tmp_path / "ft2" / "model").card["steps"]["total_with_init"] == 16 + 3 + 2
 
     other = small_cfg(init=str(base), network={"m_sensitive": 2})
     with pytest.raises(FormatError, match="m_sensitive"):
