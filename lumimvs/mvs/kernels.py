@@ -345,7 +345,6 @@ def source_details(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric,
         cost_s = np.empty(S)
         cos_s = np.empty(S)
         fb_s = np.empty(S)
-        order = np.empty(S, np.int64)
         cy, cx = y[p], x[p]
         nin, var_r = _ref_window(ref, cy, cx, offy, offx, spatial, color_norm, qxs, qys, qxf, qyf, ws, wrc, mr)
         _hyp_sources(ref, srcp, S, H, W, C, src_mask, has_mask, src_depth, geometric, K, Kinv, R, t, centers,

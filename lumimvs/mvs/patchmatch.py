@@ -161,17 +161,23 @@ class PatchMatchConfig:
     error. Measured on the glossy-blob capture (512 x 375, learned features, NCC only): accuracy /
     completeness at 1 mm 76.0 / 61.5 % with 4 sources (top 2), 77.8 / 74.0 % with 6 (top 3)."""
     top_k_views: int = 3
-    """Multi-view cost = mean of the k best per-source costs (lumimvs; replaces view selection)."""
+    """Multi-view cost = mean of the k best per-source costs (lumimvs; replaces view selection).
+    Measured with learned features at 6 sources (docs/results.md), accuracy / completeness at 1
+    mm: the best 3 give 95.9 / 90.4 % on the glossy blob, 90.2 / 49.4 % on the concave bowl and
+    45.6 / 21.7 % on the brushed torus; all 6 give 93.5 / 72.9, 74.2 / 31.1 and 59.9 / 38.0 %."""
     view_selection: str = "hypothesis"
     """Whose k best sources make the mean: ``"hypothesis"`` -- each hypothesis its own (lumimvs'
     first rule); ``"pixel"`` -- those of the pixel's current hypothesis, shared by every
-    hypothesis the pixel tries in a half-pass (COLMAP's view selection is per pixel, too). Per
-    hypothesis, a wrong depth may pick the k sources where it happens to match, which matters
-    when the features are noisy in every view."""
+    hypothesis the pixel tries in a half-pass (COLMAP's view selection is per pixel, too), so that
+    a wrong depth cannot pick the k sources where it happens to match. Measured on the brushed
+    torus (learned features, 6 sources, best 3; docs/results.md): accuracy / completeness at 1 mm
+    45.5 / 16.9 % per pixel against 45.6 / 21.7 % per hypothesis, so the default stays."""
     cost_truncation: float | None = None
     """Each source's photometric cost is clamped at this before the top-k mean (lumimvs; ``None``:
     no clamp, i.e. the maximum cost 2). A clamped source (occluded, or seen at a grazing angle)
-    costs every hypothesis the same, so it no longer pulls the mean of all sources."""
+    costs every hypothesis the same, so it no longer pulls the mean of all sources. Measured with
+    the mean of all 6 sources, clamped at 0.6: between the best 3 and the unclamped mean of 6 on
+    the torus, below the best 3 on the blob and the bowl (docs/results.md)."""
     propagation_distances: tuple[int, ...] = (1, 5)
     """Odd pixel distances of the up/down/left/right propagation neighbours (lumimvs; Gipuma's pattern)."""
     depth_perturbation: float = 0.1
