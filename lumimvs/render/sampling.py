@@ -12,6 +12,11 @@ pair, as the rim of a bowl or a neighbouring part of an object does. The turntab
 occluder with the object, so each view loses a different set of LEDs. The paper's generator has
 no occlusion. Fine-tuning the shipped model with it did not help the built-in concave bowl
 (``docs/results.md``, "Fine-tuning with self-shadowing"); it is there for longer trainings.
+
+Optionally (``SamplingConfig.metal_share``) a share of the points gets a brushed-metal material
+(dark, shiny, strongly anisotropic), which the paper's generator draws for ~3 % of the points.
+The shipped model's last 84 K steps used a share of 0.25 (``docs/results.md``, "Fine-tuning
+with brushed metals").
 """
 
 from __future__ import annotations
