@@ -111,8 +111,8 @@ def patchmatch_views(images, masks, K, cams, pm: PatchMatchConfig, rec: Path, ov
 
     settings = rec / "mvs" / "patchmatch.json"
     if settings.exists() and not overwrite:
-        old = {**_LATER_PATCHMATCH_FIELDS, **json.loads(settings.read_text())}
-        check_same_settings(settings, old, pm.to_dict(), ("backend", "chunk_size"))
+        check_same_settings(settings, json.loads(settings.read_text()), pm.to_dict(), ("backend", "chunk_size"),
+                            later=_LATER_PATCHMATCH_FIELDS)
     else:
         if not overwrite and any(any((d / "depth").glob("*.npy")) for d in (photo_dir, geo_dir)):
             raise LumimvsError(f"{rec / 'mvs'}: depth maps without {settings.name} (made by an older lumimvs, settings "

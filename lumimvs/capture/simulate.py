@@ -377,8 +377,8 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
     if (out / CAPTURE_JSON).exists() and not overwrite:
         cap = load_capture(out)
         old = cap.extra.get("simulation") or {}
-        check_same_settings(out / CAPTURE_JSON, {**_LATER_FIELDS, **old.get("config", {})}, sim_doc["config"],
-                            ignore=("chunk",))
+        check_same_settings(out / CAPTURE_JSON, old.get("config", {}), sim_doc["config"], ignore=("chunk",),
+                            later=_LATER_FIELDS)
         for s in sets:  # "model" names the weights only by folder: a retrained model is other photos
             had = cap.pattern_set(s.name).meta.get("weights_sha256") if cap.has_set(s.name) else None
             if had is not None and had != s.meta.get("weights_sha256"):

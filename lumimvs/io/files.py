@@ -82,10 +82,13 @@ def read_json_document(path: str | Path, fmt: str, version: int, missing_hint: s
     return doc
 
 
-def check_same_settings(path: str | Path, old: dict, new: dict, ignore: tuple[str, ...] = ()) -> None:
+def check_same_settings(path: str | Path, old: dict, new: dict, ignore: tuple[str, ...] = (),
+                        later: dict | None = None) -> None:
     """Refuse to resume work that ``path`` records as done with other settings: ``old`` (as read
     from JSON) against ``new`` (compared through JSON, so tuples equal lists); keys in ``ignore``
-    do not change the results."""
+    do not change the results. ``later``: settings added after such files were first written,
+    with the value that a file without them was made with."""
+    old = {**(later or {}), **old}
     new = json.loads(json.dumps(new))
     diff = sorted(k for k in set(old) | set(new) if k not in ignore and old.get(k) != new.get(k))
     if diff:

@@ -60,7 +60,7 @@ class SamplingConfig:
     """Share of the points redrawn from a brushed-metal prior (0 = none, the paper's generator):
     ``metal_rho_d_range``, ``metal_rho_s_range``, ``alpha_x`` log-uniform in ``metal_alpha_x_range``
     (across the brushing) and ``alpha_y`` in ``metal_alpha_y_range`` (along it). In the paper's
-    generator such materials (dark, shiny, strongly anisotropic) are ~3.5 % of the points."""
+    generator such materials (dark, shiny, strongly anisotropic) are ~3 % of the points."""
     metal_rho_d_range: tuple[float, float] = (0.0, 0.1)
     """Diffuse albedo of the brushed-metal points (uniform)."""
     metal_rho_s_range: tuple[float, float] = (1.0, 10.0)
