@@ -65,6 +65,7 @@ def test_features_per_channel_with_brightness_match(root, tmp_path):
     np.testing.assert_allclose(per_view[v][j], want, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_mean_photo_reconstruct_and_evaluate(root, tmp_path, capsys):
     rec = tmp_path / "rec"
     args = ["diligent", "reconstruct", "--root", str(root), "--object", "egg", "--out", str(rec),

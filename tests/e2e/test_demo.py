@@ -1,6 +1,7 @@
 """The demo pipeline end to end on a tiny configuration: the learned features beat full-on photos
 in completeness on the textureless glossy scene."""
 
+import pytest
 import json
 
 from lumimvs.cli import main
@@ -8,6 +9,7 @@ from lumimvs.demo import DemoConfig, run_demo
 from lumimvs.pipeline import LEARNED_FEATURES_MEAN_SIGMA
 
 
+@pytest.mark.slow
 def test_tiny_demo(tmp_path, capsys):
     cfg = DemoConfig(scene="glossy-blob", scale=1 / 32, views=12, taus=(2.5, 5.0), window_radius=3, num_iterations=3,
                      simulate={"shadows": False, "supersample": 1})

@@ -23,6 +23,7 @@ def textured_capture(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_fullon_reconstruction_of_a_textured_object(textured_capture, tmp_path, capsys):
     pm = PatchMatchConfig(window_radius=3, num_iterations=3)
     cfg = ReconstructConfig(features=FeatureConfig(method="fullon"), patchmatch=pm)

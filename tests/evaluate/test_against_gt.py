@@ -1,3 +1,4 @@
+import pytest
 import os
 
 import numpy as np
@@ -11,6 +12,7 @@ from lumimvs.io.ply import read_ply, read_points_ply, write_points_ply
 from helpers import SMALL_CAPTURE
 
 
+@pytest.mark.slow
 def test_evaluate_reconstruction_matches_a_plain_evaluation(tmp_path):
     cap = run(SimulateConfig(scene="glossy-blob", patterns=("fullon",), **{**SMALL_CAPTURE, "views": 2}), tmp_path / "cap",
               progress=False)

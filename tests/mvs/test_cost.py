@@ -61,6 +61,7 @@ def test_window_step_and_sigma(rng, plane_rig):
             assert abs(fast[s, q] - c) < 1e-9
 
 
+@pytest.mark.slow
 def test_multiview_and_geometric_cost(rng, plane_rig):
     cfg = pm.PatchMatchConfig(window_radius=2, depth_min=300, depth_max=700, top_k_views=2)
     K, cams, W, H = plane_rig
