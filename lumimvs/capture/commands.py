@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from lumimvs.cli_types import OUT_DIR, SCALE, VIEWS
+
 
 def register(cli: click.Group) -> None:
     cli.add_command(simulate)
@@ -20,18 +22,18 @@ def register(cli: click.Group) -> None:
 @click.option("--patterns", default=None, help="Comma-separated sets: model, fullon, faces, matrix "
               "(default: model,fullon,faces with --model, else fullon,faces).")
 @click.option("--pattern-file", default=None, type=click.Path(dir_okay=False), help=".npy (m, LEDs) matrix for the 'matrix' set.")
-@click.option("--views", type=int, default=None, help="Turntable views (default: the rig's, 24 for the presets).")
-@click.option("--scale", type=float, default=0.125, show_default=True, help="Camera resolution scale (0.125 = 512x375).")
+@click.option("--views", type=VIEWS, default=None, help="Turntable views (default: the rig's, 24 for the presets).")
+@click.option("--scale", type=SCALE, default=0.125, show_default=True, help="Camera resolution scale in (0, 1] (0.125 = 512x375).")
 @click.option("--file-type", type=click.Choice(["png", "tiff"]), default="png", show_default=True)
 @click.option("--bit-depth", type=click.Choice(["8", "16"]), default="16", show_default=True)
 @click.option("--no-noise", is_flag=True, help="No camera noise.")
 @click.option("--no-shadows", is_flag=True, help="No self-shadowing.")
 @click.option("--exact-shadows", is_flag=True, help="One shadow ray per LED instead of per LED cell (slow).")
-@click.option("--supersample", type=int, default=2, show_default=True, help="Sub-pixel rays per axis at object edges.")
+@click.option("--supersample", type=click.IntRange(1, 16), default=2, show_default=True, help="Sub-pixel rays per axis at object edges.")
 @click.option("--supersample-all", is_flag=True,
               help="Supersample every object pixel, not only the edges (a pixel integrates its area; slower).")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--out", type=click.Path(path_type=Path), default=None, help="Capture folder to write.")
+@click.option("--out", type=OUT_DIR, default=None, help="Capture folder to write.")
 @click.option("--overwrite", is_flag=True, help="Re-render every view (default: skip finished views).")
 @click.option("--list-scenes", is_flag=True, help="List the built-in scenes and exit.")
 def simulate(scene, rig_spec, model, patterns, pattern_file, views, scale, file_type, bit_depth, no_noise, no_shadows,
@@ -70,12 +72,14 @@ def capture_check(root, as_json):
 
     rep = check_capture(root)
     if as_json:
-        click.echo(json.dumps({"ok": rep.ok, "problems": rep.problems, "saturated": rep.saturated,
-                               "photos_checked": rep.photos_checked}))
+        click.echo(json.dumps({"ok": rep.ok, "problems": rep.problems, "warnings": rep.warnings,
+                               "saturated": rep.saturated, "photos_checked": rep.photos_checked}))
     else:
         click.echo(f"{root}: {rep.photos_checked} photos read, {len(rep.problems)} problem(s)")
         for p in rep.problems:
             click.echo(f"  problem: {p}")
+        for w in rep.warnings:
+            click.echo(f"  warning: {w}")
         if rep.saturated:
             total = sum(rep.saturated.values())
             worst = max(rep.saturated, key=rep.saturated.get)

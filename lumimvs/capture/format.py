@@ -28,6 +28,7 @@ from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.io.files import read_json_document, write_json_atomic
 from lumimvs.io.images import read_image
 from lumimvs.rig.rig import Rig
+from lumimvs.rig.validate import unknown_keys
 
 CAPTURE_FORMAT = "lumimvs.capture"
 CAPTURE_VERSION = 1
@@ -35,6 +36,13 @@ CAPTURE_JSON = "capture.json"
 MASK_NAME = "mask"
 SET_KINDS = ("linear", "fullon", "faces")
 FILE_TYPES = {"png": ".png", "tiff": ".tif"}
+CAPTURE_KEYS = ("format", "version", "rig", "image", "photos", "pattern_sets", "views", "simulation")
+IMAGE_KEYS = ("width", "height", "channels", "bit_depth", "encoding", "file_type")
+SET_KEYS = {"linear": ("name", "kind", "photos", "n_patterns", "pos", "neg", "scale_pos", "scale_neg", "meta"),
+            "fullon": ("name", "kind", "photos", "meta"), "faces": ("name", "kind", "photos", "meta")}
+VIEW_KEYS = ("index", "theta", "dir", "mask")
+SET_SIZES = {"fullon": 1, "faces": 6}
+"""Photos of a fixed-size set: the full-on photo, and one photo per box face (``FACES`` order)."""
 
 
 @dataclass
@@ -136,7 +144,7 @@ class Capture:
     def photo(self, v: int, name: str) -> np.ndarray:
         """Linear radiance ``(H, W, C)`` float32 of photo ``name`` at view index ``v``."""
         path = self.photo_path(v, name)
-        raw = read_image(path)
+        raw = read_image(path, (self.image.width, self.image.height))
         check_photo_array(raw, self.image, path)
         x = raw.astype(np.float32) / np.float32(self.image.max_value)
         if x.ndim == 2:
@@ -164,7 +172,7 @@ class Capture:
         p = self.mask_path(v)
         if p is None:
             return None
-        m = read_image(p)
+        m = read_image(p, (self.image.width, self.image.height))
         if m.shape != (self.image.height, self.image.width) or m.dtype != np.uint8:
             raise FormatError(p, None, f"mask must be 8-bit grey {self.image.width}x{self.image.height}, got {m.shape} {m.dtype}")
         return m > 127
@@ -209,60 +217,129 @@ def _req(d, key, source, where):
     return d[key]
 
 
+def _is_int(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _finite_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and abs(x) < 1e308 and np.isfinite(x)
+
+
+def _relative_name(x, jpath, where, what: str) -> str:
+    """A file or folder name inside the capture: a non-empty relative path without ``..``."""
+    if not isinstance(x, str) or not x or x.startswith(("/", "\\")) or ".." in Path(x).parts or "\0" in x:
+        raise FormatError(jpath, where, f"{what} must be a relative path inside the capture, got {x!r}")
+    return x
+
+
+def _scales(s, key, jpath, where, m) -> np.ndarray:
+    raw = _req(s, key, jpath, where)
+    if not isinstance(raw, list) or not all(_finite_number(v) for v in raw):
+        raise FormatError(jpath, f"{where}.{key}", f"must be a list of finite numbers, got {str(raw)[:60]}")
+    arr = np.asarray(raw, dtype=np.float64)
+    if len(arr) != m:
+        raise FormatError(jpath, f"{where}.{key}", f"has {len(arr)} entries for {m} patterns (pattern count mismatch)")
+    if np.any(arr < 0):
+        raise FormatError(jpath, f"{where}.{key}", f"negative factor {arr.min():g} at pattern {int(np.argmin(arr))} "
+                          "(the pos/neg parts are rebuilt with factors >= 0)")
+    return arr
+
+
 def load_capture(root: str | Path) -> Capture:
-    """Read and validate ``ROOT/capture.json`` (structure, rig, pattern sets, views)."""
+    """Read and validate ``ROOT/capture.json`` (structure, rig, pattern sets, views).
+
+    Unknown keys are errors (with the closest known key), so that a misspelt field is not
+    silently replaced by its default.
+    """
     root = Path(root)
     jpath = root / CAPTURE_JSON
     d = read_json_document(jpath, CAPTURE_FORMAT, CAPTURE_VERSION, "not a capture folder?")
+    unknown_keys(d, CAPTURE_KEYS, jpath, "", FormatError)
     rig_spec = _req(d, "rig", jpath, "")
     if isinstance(rig_spec, str):
-        rig, rig_file = Rig.load(root / rig_spec), rig_spec
-    else:
+        rig, rig_file = Rig.load(root / _relative_name(rig_spec, jpath, "rig", "the rig file")), rig_spec
+    elif isinstance(rig_spec, dict):
         rig, rig_file = Rig.from_dict(rig_spec, source=jpath), None
+    else:
+        raise FormatError(jpath, "rig", f"must be a file name or the rig document, got {type(rig_spec).__name__}")
     im = _req(d, "image", jpath, "")
-    for k in ("width", "height", "channels", "bit_depth", "encoding", "file_type"):
+    unknown_keys(im, IMAGE_KEYS, jpath, "image", FormatError)
+    for k in IMAGE_KEYS:
         _req(im, k, jpath, "image")
-    if im["file_type"] not in FILE_TYPES:
+    for k in ("width", "height", "channels", "bit_depth"):
+        if not _is_int(im[k]):
+            raise FormatError(jpath, f"image.{k}", f"must be an integer, got {im[k]!r}")
+    if not isinstance(im["file_type"], str) or im["file_type"] not in FILE_TYPES:
         raise FormatError(jpath, "image.file_type", f"must be one of {list(FILE_TYPES)}")
     allowed = (32,) if im["file_type"] == "tiff" else (8, 16)
     if im["bit_depth"] not in allowed:
         raise FormatError(jpath, "image.bit_depth", f"must be one of {allowed} for {im['file_type']}")
     if im["channels"] not in (1, 3):
         raise FormatError(jpath, "image.channels", "must be 1 or 3")
-    if im["encoding"] not in ("linear", "srgb"):
+    if not isinstance(im["encoding"], str) or im["encoding"] not in ("linear", "srgb"):
         raise FormatError(jpath, "image.encoding", "must be 'linear' or 'srgb'")
-    image = ImageInfo(**{k: im[k] for k in ("width", "height", "channels", "bit_depth", "encoding", "file_type")})
+    image = ImageInfo(**{k: im[k] for k in IMAGE_KEYS})
     if (image.width, image.height) != (rig.camera.width, rig.camera.height):
         raise FormatError(jpath, "image", f"photos are {image.width}x{image.height} but the rig's camera is "
                           f"{rig.camera.width}x{rig.camera.height} (rig mismatch)")
     photos = _req(d, "photos", jpath, "")
+    if not isinstance(photos, dict) or not photos:
+        raise FormatError(jpath, "photos", "must be a non-empty object {NAME: {\"scale\": s}}")
     photo_scale = {}
     for name, p in photos.items():
+        if not name or "/" in name or "\\" in name or name in (".", "..") or "\0" in name:
+            raise FormatError(jpath, f"photos.{name}", "a photo name is a file name without a folder")
+        unknown_keys(p, ("scale",), jpath, f"photos.{name}", FormatError)
         s = _req(p, "scale", jpath, f"photos.{name}")
-        if not isinstance(s, (int, float)) or not np.isfinite(s) or s <= 0:
+        if not _finite_number(s) or s <= 0:
             raise FormatError(jpath, f"photos.{name}.scale", f"must be a positive number, got {s!r}")
         photo_scale[name] = float(s)
     sets = []
-    for i, s in enumerate(_req(d, "pattern_sets", jpath, "")):
+    raw_sets = _req(d, "pattern_sets", jpath, "")
+    if not isinstance(raw_sets, list):
+        raise FormatError(jpath, "pattern_sets", "must be a list")
+    for i, s in enumerate(raw_sets):
         where = f"pattern_sets[{i}]"
+        unknown_keys(s, SET_KEYS["linear"], jpath, where, FormatError)
         kind = _req(s, "kind", jpath, where)
-        if kind not in SET_KINDS:
+        if not isinstance(kind, str) or kind not in SET_KINDS:
             raise FormatError(jpath, f"{where}.kind", f"must be one of {SET_KINDS}")
-        names = list(_req(s, "photos", jpath, where))
+        unknown_keys(s, SET_KEYS[kind], jpath, where, FormatError)
+        set_name = _req(s, "name", jpath, where)
+        if not isinstance(set_name, str) or not set_name:
+            raise FormatError(jpath, f"{where}.name", f"must be a non-empty string, got {set_name!r}")
+        if any(o.name == set_name for o in sets):
+            raise FormatError(jpath, f"{where}.name", f"a second pattern set named {set_name!r}")
+        names = _req(s, "photos", jpath, where)
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise FormatError(jpath, f"{where}.photos", "must be a list of photo names")
         for n in names:
             if n not in photo_scale:
                 raise FormatError(jpath, f"{where}.photos", f"photo {n!r} is not listed in 'photos'")
-        ps = PatternSet(_req(s, "name", jpath, where), kind, names, meta=s.get("meta", {}))
-        if kind == "faces" and len(names) != 6:
-            raise FormatError(jpath, f"{where}.photos", f"a faces set has 6 photos, got {len(names)}")
+        if len(set(names)) != len(names):
+            raise FormatError(jpath, f"{where}.photos", "a photo is listed twice")
+        meta = s.get("meta", {})
+        if not isinstance(meta, dict):
+            raise FormatError(jpath, f"{where}.meta", "must be an object")
+        ps = PatternSet(set_name, kind, list(names), meta=meta)
+        if kind in SET_SIZES and len(names) != SET_SIZES[kind]:
+            what = "the full-on photo" if kind == "fullon" else "one per box face"
+            raise FormatError(jpath, f"{where}.photos", f"a {kind} set has {SET_SIZES[kind]} photo(s) ({what}), "
+                              f"got {len(names)}")
         if kind == "linear":
-            ps.pos, ps.neg = list(_req(s, "pos", jpath, where)), list(_req(s, "neg", jpath, where))
-            ps.scale_pos = np.asarray(_req(s, "scale_pos", jpath, where), float)
-            ps.scale_neg = np.asarray(_req(s, "scale_neg", jpath, where), float)
+            ps.pos, ps.neg = _req(s, "pos", jpath, where), _req(s, "neg", jpath, where)
+            if not isinstance(ps.pos, list) or not all(isinstance(n, str) for n in ps.pos):
+                raise FormatError(jpath, f"{where}.pos", "must be a list of photo names")
+            if not isinstance(ps.neg, list) or not all(n is None or isinstance(n, str) for n in ps.neg):
+                raise FormatError(jpath, f"{where}.neg", "must be a list of photo names or null")
             m = s.get("n_patterns", len(ps.pos))
-            for k, arr in (("pos", ps.pos), ("neg", ps.neg), ("scale_pos", ps.scale_pos), ("scale_neg", ps.scale_neg)):
+            if not _is_int(m) or m < 1:
+                raise FormatError(jpath, f"{where}.n_patterns", f"must be a positive integer, got {m!r}")
+            for k, arr in (("pos", ps.pos), ("neg", ps.neg)):
                 if len(arr) != m:
                     raise FormatError(jpath, f"{where}.{k}", f"has {len(arr)} entries for {m} patterns (pattern count mismatch)")
+            ps.scale_pos = _scales(s, "scale_pos", jpath, where, m)
+            ps.scale_neg = _scales(s, "scale_neg", jpath, where, m)
             for n in ps.pos + [n for n in ps.neg if n is not None]:
                 if n not in names:
                     raise FormatError(jpath, where, f"photo {n!r} of pos/neg is not in the set's photos")
@@ -270,17 +347,29 @@ def load_capture(root: str | Path) -> Capture:
     views = _req(d, "views", jpath, "")
     if not isinstance(views, list) or not views:
         raise FormatError(jpath, "views", "must be a non-empty list")
+    seen_index, seen_dir = {}, {}
     for i, v in enumerate(views):
+        unknown_keys(v, VIEW_KEYS, jpath, f"views[{i}]", FormatError)
         for k in ("index", "theta", "dir"):
             _req(v, k, jpath, f"views[{i}]")
         idx = v["index"]
-        if not isinstance(idx, int) or not 0 <= idx < rig.turntable.num_views:
+        if not _is_int(idx) or not 0 <= idx < rig.turntable.num_views:
             raise FormatError(jpath, f"views[{i}].index", f"{idx!r} is not a view of the rig's {rig.turntable.num_views}-view turntable")
+        if not _finite_number(v["theta"]):
+            raise FormatError(jpath, f"views[{i}].theta", f"must be a finite number (radians), got {v['theta']!r}")
         if abs(float(v["theta"]) - rig.turntable.angles[idx]) > 1e-6:
             raise FormatError(jpath, f"views[{i}].theta", f"{v['theta']} differs from the rig's angle "
                               f"{rig.turntable.angles[idx]:.9f} for view {idx} (rig mismatch)")
-    known = {"format", "version", "rig", "image", "photos", "pattern_sets", "views"}
-    extra = {k: v for k, v in d.items() if k not in known}
+        vdir = _relative_name(v["dir"], jpath, f"views[{i}].dir", "a view folder")
+        key = Path(vdir).as_posix().rstrip("/")
+        for seen, value, what in ((seen_index, idx, "index"), (seen_dir, key, "dir")):
+            if value in seen:
+                raise FormatError(jpath, f"views[{i}].{what}", f"{value!r} is listed twice (views[{seen[value]}] "
+                                  "has it too)")
+            seen[value] = i
+        if v.get("mask") is not None:
+            _relative_name(v["mask"], jpath, f"views[{i}].mask", "a mask")
+    extra = {k: v for k, v in d.items() if k not in CAPTURE_KEYS[:-1]}
     return Capture(root, rig, image, photo_scale, sets, views, rig_file, extra)
 
 
@@ -291,6 +380,7 @@ class CheckReport:
 
     root: Path
     problems: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # unusual but possible (the rig's warnings)
     saturated: dict[str, int] = field(default_factory=dict)  # "views/NN/photo" -> saturated pixel count
     photos_checked: int = 0
 
@@ -301,9 +391,14 @@ class CheckReport:
 
 def check_capture(root: str | Path) -> CheckReport:
     """Read every file of a capture; collect all problems (names each file) instead of stopping at one."""
+    import warnings
+
     root = Path(root)
-    cap = load_capture(root)  # structural errors are fatal and raised
+    with warnings.catch_warnings():  # the rig's warnings go into the report instead
+        warnings.simplefilter("ignore")
+        cap = load_capture(root)  # structural errors are fatal and raised
     rep = CheckReport(root)
+    rep.warnings = cap.rig.check(root / cap.rig_file if cap.rig_file else root / CAPTURE_JSON)
     names = list(cap.photo_scale)
     for v in range(cap.num_views):
         vdir = cap.view_dir(v)
@@ -323,7 +418,7 @@ def check_capture(root: str | Path) -> CheckReport:
                 rep.problems.append(f"{path}: missing photo")
                 continue
             try:
-                raw = read_image(path)
+                raw = read_image(path, (cap.image.width, cap.image.height))
                 check_photo_array(raw, cap.image, path)
             except FormatError as e:
                 rep.problems.append(str(e))

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from lumimvs.errors import FormatError, LumimvsError
-from lumimvs.io.images import png_header
+from lumimvs.io.images import MAX_PIXELS, png_header
 
 N_LIGHTS = 96
 PHOTO_MAX = 65535.0
@@ -134,7 +134,7 @@ class DiligentObject:
         idx = range(N_LIGHTS) if lights is None else [int(i) for i in lights]
         out = np.empty((len(idx), self.height, self.width, 3), np.uint16)
         for j, li in enumerate(idx):
-            img = read_png(v.photo_path(li))
+            img = read_png(v.photo_path(li), (self.width, self.height))
             _check_photo_array(v.photo_path(li), img, self.width, self.height)
             out[j] = img
         return out
@@ -150,7 +150,7 @@ class DiligentObject:
         from lumimvs.io.images import read_image
 
         p = self.views[view].mask_path
-        m = read_image(p)
+        m = read_image(p, (self.width, self.height))
         if m.shape[:2] != (self.height, self.width):
             raise FormatError(p, None, f"mask is {m.shape[1]} x {m.shape[0]}, the photos are {self.width} x {self.height}")
         return (m.reshape(self.height, self.width, -1) > 0).any(axis=2)
@@ -355,4 +355,13 @@ def open_object(root: str | Path, name: str, check_photos: bool = True) -> Dilig
             elif (w, h) != size:
                 raise FormatError(p, None, f"photo is {w} x {h}, the first photo is {size[0]} x {size[1]}")
     obj.width, obj.height = size
+    if not 1 <= size[0] * size[1] <= MAX_PIXELS:
+        raise FormatError(obj.views[0].photo_path(0), None, f"photo header says {size[0]} x {size[1]} pixels "
+                          f"(1 to {MAX_PIXELS} accepted)")
+    for j in range(1, n_views):
+        for i in range(j):
+            a, b = obj.views[i], obj.views[j]
+            if np.abs(a.R - b.R).max() < 1e-9 and np.abs(a.center - b.center).max() < 1e-6:
+                raise FormatError(calib_path, f"Rc_{j + 1}", f"view {j + 1} has the same pose (Rc, Tc) as view {i + 1}: "
+                                  "two photos of one pose give the stereo nothing (a copied calibration?)")
     return obj

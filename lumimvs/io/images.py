@@ -24,6 +24,21 @@ PNG_LEVEL = 1
 """zlib level of written PNGs: 1 writes 6x faster than 6 for files ~8 % larger (16-bit photos)."""
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_PLANES = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # colour type -> samples per pixel (3: palette indices)
+MAX_PIXELS = 1 << 27
+"""Largest image read (134 M pixels, 0.8 GB as 16-bit RGB; the paper's sensor has 12 M): a header
+claiming more is refused before any pixel is allocated."""
+
+
+def _check_size(path: Path, width: int, height: int, expect_size) -> None:
+    """Refuse an image whose header size is empty, absurd, or not ``expect_size`` ``(w, h)``,
+    before decoding (a forged header would otherwise allocate its claimed size)."""
+    if width < 1 or height < 1:
+        raise FormatError(path, None, f"image header says {width} x {height} pixels (empty image)")
+    if expect_size is not None and (width, height) != tuple(expect_size):
+        raise FormatError(path, None, f"size {width}x{height}, expected {expect_size[0]}x{expect_size[1]}")
+    if width * height > MAX_PIXELS:
+        raise FormatError(path, None, f"image header says {width} x {height} pixels, more than the "
+                          f"{MAX_PIXELS} this reader accepts (a corrupt or forged header?)")
 
 
 class PngHeader(NamedTuple):
@@ -71,10 +86,14 @@ def write_png(path: str | Path, image: np.ndarray) -> Path:
     return Path(path)
 
 
-def read_png(path: str | Path) -> np.ndarray:
-    """Read an 8- or 16-bit grey or RGB PNG exactly: uint8 / uint16 ``(H, W)`` or ``(H, W, 3)``."""
+def read_png(path: str | Path, expect_size: tuple[int, int] | None = None) -> np.ndarray:
+    """Read an 8- or 16-bit grey or RGB PNG exactly: uint8 / uint16 ``(H, W)`` or ``(H, W, 3)``.
+
+    ``expect_size`` ``(w, h)``: refuse another size from the header, before decoding.
+    """
     path = Path(path)
     head = png_header(path)
+    _check_size(path, head.width, head.height, expect_size)
     if head.color_type in (3, 4, 6):
         raise FormatError(path, None, "PNG with alpha or a palette is not a photo; save grey or RGB")
     if head.bit_depth not in (8, 16):
@@ -99,12 +118,22 @@ def write_tiff(path: str | Path, image: np.ndarray) -> Path:
     return Path(path)
 
 
-def read_tiff(path: str | Path) -> np.ndarray:
+def read_tiff(path: str | Path, expect_size: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a float32 TIFF; its size is checked from the header before the pixels are read."""
     import tifffile
 
     path = Path(path)
     try:
-        img = tifffile.imread(path)
+        with tifffile.TiffFile(path) as tf:
+            shape = tuple(tf.series[0].shape) if tf.series else ()
+            if len(shape) < 2:
+                raise FormatError(path, None, f"not an image TIFF (shape {shape})")
+            _check_size(path, int(shape[1]), int(shape[0]), expect_size)
+            if int(np.prod(shape)) > 4 * MAX_PIXELS:
+                raise FormatError(path, None, f"TIFF of shape {shape} is larger than this reader accepts")
+            img = tf.asarray()
+    except FormatError:
+        raise
     except Exception as e:  # tifffile raises several types for a bad file
         raise FormatError(path, None, f"not a readable TIFF ({e})") from None
     if img.dtype != np.float32:
@@ -112,15 +141,18 @@ def read_tiff(path: str | Path) -> np.ndarray:
     return img
 
 
-def read_image(path: str | Path) -> np.ndarray:
-    """Read a photo by suffix (PNG or TIFF); a missing file is a ``FormatError`` naming it."""
+def read_image(path: str | Path, expect_size: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a photo by suffix (PNG or TIFF); a missing file is a ``FormatError`` naming it.
+
+    ``expect_size`` ``(w, h)``: an image of another size (from its header) is refused before it is decoded.
+    """
     path = Path(path)
     if not path.is_file():
         raise FormatError(path, None, "no such file")
     if path.suffix.lower() in PNG_SUFFIXES:
-        return read_png(path)
+        return read_png(path, expect_size)
     if path.suffix.lower() in TIFF_SUFFIXES:
-        return read_tiff(path)
+        return read_tiff(path, expect_size)
     raise FormatError(path, None, "unknown image type (use .png, .tif or .tiff)")
 
 

@@ -71,29 +71,44 @@ def read_ply(path: str | Path, require_points: bool = True) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise FormatError(path, None, "no such file")
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise FormatError(path, None, f"not readable ({e.strerror})") from None
     if not data.startswith(b"ply"):
         raise FormatError(path, None, "not a PLY file (no 'ply' magic)")
     end = data.find(b"end_header")
     if end < 0:
         raise FormatError(path, None, "PLY header has no 'end_header'")
-    body_start = data.index(b"\n", end) + 1
+    nl = data.find(b"\n", end)
+    if nl < 0:
+        raise FormatError(path, "header", "no line break after 'end_header' (truncated file?)")
+    body_start = nl + 1
     lines = data[:end].decode("ascii", errors="replace").splitlines()
     fmt, elements = None, []
-    for line in lines[1:]:
+    for ln, line in enumerate(lines[1:], start=2):
         tok = line.split()
         if not tok or tok[0] in ("comment", "obj_info"):
             continue
         if tok[0] == "format":
+            if len(tok) < 2:
+                raise FormatError(path, "format", f"header line {ln}: 'format' without a format")
             fmt = tok[1]
         elif tok[0] == "element":
+            if len(tok) != 3 or not tok[2].lstrip("+").isdigit():
+                raise FormatError(path, "header", f"line {ln}: expected 'element NAME COUNT' with COUNT >= 0, "
+                                  f"got {line.strip()[:60]!r}")
             elements.append([tok[1], int(tok[2]), []])
         elif tok[0] == "property":
             if not elements:
                 raise FormatError(path, "header", "property before any element")
-            if tok[1] == "list":
+            if len(tok) >= 2 and tok[1] == "list":
+                if len(tok) != 5:
+                    raise FormatError(path, "header", f"line {ln}: expected 'property list COUNT_TYPE TYPE NAME'")
                 elements[-1][2].append((tok[-1], "list", tok[2], tok[3]))
             else:
+                if len(tok) != 3:
+                    raise FormatError(path, "header", f"line {ln}: expected 'property TYPE NAME', got {line.strip()[:60]!r}")
                 if tok[1] not in _PLY_TYPES:
                     raise FormatError(path, "header", f"unknown property type {tok[1]!r}")
                 elements[-1][2].append((tok[2], _PLY_TYPES[tok[1]]))
@@ -105,6 +120,8 @@ def read_ply(path: str | Path, require_points: bool = True) -> np.ndarray:
     if any(p[1] == "list" for p in props):
         raise FormatError(path, "element vertex", "list properties in vertices are not supported")
     names = [p[0] for p in props]
+    if len(set(names)) != len(names):
+        raise FormatError(path, "element vertex", "a vertex property is declared twice")
     if not {"x", "y", "z"} <= set(names):
         raise FormatError(path, "element vertex", "vertices need x, y, z properties")
     dtype = np.dtype([(p[0], "<" + p[1]) for p in props])
@@ -115,13 +132,35 @@ def read_ply(path: str | Path, require_points: bool = True) -> np.ndarray:
                                                       f"file has {len(data) - body_start}")
         arr = np.frombuffer(data, dtype, count=count, offset=body_start).copy()
     else:
-        rows = data[body_start:].decode("ascii").split("\n")[:count]
-        if len(rows) < count:
+        if count > len(data) - body_start:  # every vertex line has at least 2 bytes per property
             raise FormatError(path, "element vertex", f"truncated: expected {count} vertex lines")
-        vals = np.array([r.split()[:len(names)] for r in rows], dtype=np.float64).reshape(count, len(names))
+        try:
+            text = data[body_start:].decode("ascii")
+        except UnicodeDecodeError as e:
+            raise FormatError(path, "element vertex", f"non-ASCII byte at offset {body_start + e.start} of an ASCII PLY") from None
+        rows = text.split("\n")[:count]
+        if len(rows) < count:
+            raise FormatError(path, "element vertex", f"truncated: expected {count} vertex lines, got {len(rows)}")
         arr = np.zeros(count, dtype)
-        for k, nme in enumerate(names):
-            arr[nme] = vals[:, k]
+        vals = np.empty((count, len(names)), np.float64)
+        for i, r in enumerate(rows):
+            tok = r.split()
+            if len(tok) < len(names):
+                raise FormatError(path, "element vertex", f"vertex {i} (line {len(lines) + 2 + i}) has {len(tok)} "
+                                  f"values, the header declares {len(names)} properties")
+            try:
+                vals[i] = [float(t) for t in tok[:len(names)]]
+            except ValueError:
+                raise FormatError(path, "element vertex", f"vertex {i} (line {len(lines) + 2 + i}): not numbers: "
+                                  f"{r.strip()[:60]!r}") from None
+        with np.errstate(invalid="ignore", over="ignore"):
+            for k, nme in enumerate(names):
+                col = vals[:, k]
+                if dtype[nme].kind in "iu":
+                    info = np.iinfo(dtype[nme])
+                    if not (np.all(np.isfinite(col)) and col.min(initial=0) >= info.min and col.max(initial=0) <= info.max):
+                        raise FormatError(path, f"vertex.{nme}", f"values outside the range of {dtype[nme]}")
+                arr[nme] = col
     if require_points and count == 0:
         raise FormatError(path, "element vertex", "the PLY file has no points")
     return arr
@@ -131,6 +170,10 @@ def read_points_ply(path: str | Path, require_points: bool = True) -> tuple[np.n
     """``(xyz (N, 3) float64, normals (N, 3) or None)`` of a PLY point cloud."""
     arr = read_ply(path, require_points)
     xyz = np.stack([arr["x"], arr["y"], arr["z"]], -1).astype(np.float64)
+    bad = ~np.isfinite(xyz).all(axis=1)
+    if bad.any():
+        raise FormatError(path, "vertex.x/y/z", f"{int(bad.sum())} point(s) with NaN or inf coordinates "
+                          f"(first: vertex {int(np.argmax(bad))})")
     nrm = None
     if {"nx", "ny", "nz"} <= set(arr.dtype.names):
         nrm = np.stack([arr["nx"], arr["ny"], arr["nz"]], -1).astype(np.float64)

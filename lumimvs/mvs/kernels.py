@@ -21,15 +21,11 @@ functions are module-level ``njit(cache=True)`` so that the compiled code is cac
 from __future__ import annotations
 
 import math
-import os
 
 import numba as nb
 import numpy as np
 
-if "NUMBA_THREADING_LAYER" not in os.environ:
-    # numba's OpenMP layer next to torch's OpenMP runtime made every later torch op ~20x slower on
-    # the CPU (measured: 3 ms -> 60 ms for a 512 x 375 mask op); the workqueue layer does not.
-    nb.config.THREADING_LAYER = "workqueue"
+import lumimvs.numba_setup  # noqa: F401  (the threading layer, before any kernel runs)
 
 MAX_COST = 2.0
 # no 'nnan' / 'ninf': the forward-backward error is inf where undefined

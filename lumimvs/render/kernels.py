@@ -15,6 +15,7 @@ import math
 import numba as nb
 import numpy as np
 
+import lumimvs.numba_setup  # noqa: F401  (the threading layer, before any kernel runs)
 from lumimvs.render.ggx import F0_DIELECTRIC
 
 PSI_COSINE, PSI_POWER, PSI_TABLE = 0, 1, 2

@@ -28,21 +28,32 @@ def _f32(a) -> np.ndarray:
 
 
 class _RigCache:
-    """Per-rig float32 LED arrays, built once (rigs are treated as immutable)."""
+    """Per-rig float32 LED arrays, built once per content of the rig's LEDs.
+
+    ``LedArray`` is mutable (a recalibration may scale ``intensities`` in place), so a hit is
+    checked against the float64 arrays it was built from, not only the object's identity: an
+    edited rig gets fresh arrays instead of stale ones (~0.2 ms for the paper rig's 24,576 LEDs).
+    """
 
     def __init__(self):
         self._cache: dict[int, tuple] = {}
 
     def get(self, rig: Rig):
-        key = id(rig.leds)
+        leds = rig.leds
+        key = id(leds)
         hit = self._cache.get(key)
-        if hit is None or hit[0] is not rig.leds:
-            prof = rig.leds.profile
+        if hit is None or hit[0] is not leds or hit[1] != leds.profile or not all(
+                a.shape == b.shape and np.array_equal(a, b)
+                for a, b in zip(hit[2], (leds.positions, leds.normals, leds.intensities))):
+            prof = leds.profile
             mode = {"cosine": PSI_COSINE, "cosine_power": PSI_POWER, "table": PSI_TABLE}[prof.kind]
             table = prof.resampled_on_cos() if mode == PSI_TABLE else np.zeros(2, np.float32)
-            hit = (rig.leds, rig.leds.soa(), mode, np.float32(prof.exponent), table)
+            src = (leds.positions.copy(), leds.normals.copy(), leds.intensities.copy())
+            hit = (leds, prof, src, leds.soa(), mode, np.float32(prof.exponent), table)
+            if len(self._cache) > 16:  # rigs made and dropped in a loop (tests, sweeps)
+                self._cache.clear()
             self._cache[key] = hit
-        return hit[1:]
+        return hit[3:]
 
 
 _rig_cache = _RigCache()

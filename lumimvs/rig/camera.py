@@ -13,6 +13,10 @@ import numpy as np
 
 from lumimvs.errors import RigError
 
+MAX_IMAGE_SIDE = 65535
+"""Largest image width or height accepted (PNG's practical limit; 4096 x 3000 is the paper's sensor)."""
+CAMERA_KEYS = ("width", "height", "K", "dist", "cam_from_world")
+
 
 def _distort_normalized(x: np.ndarray, y: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     k1, k2, p1, p2, k3 = dist
@@ -103,8 +107,18 @@ class Camera:
         return self.center, d_world
 
     def scaled(self, scale: float) -> "Camera":
-        """The same camera with the image resampled by ``scale`` (pixel-centre convention kept)."""
+        """The same camera with the image resampled by ``scale`` (pixel-centre convention kept).
+
+        A scale that is not a finite positive number, or gives an image under 1 pixel or over
+        ``MAX_IMAGE_SIDE``, is a ``RigError`` naming ``--scale``.
+        """
+        if isinstance(scale, bool) or not isinstance(scale, (int, float, np.floating)) or not np.isfinite(scale) \
+                or scale <= 0:
+            raise RigError(None, "--scale", f"must be a finite number > 0, got {scale!r}")
         w, h = int(round(self.width * scale)), int(round(self.height * scale))
+        if min(w, h) < 1 or max(w, h) > MAX_IMAGE_SIDE:
+            raise RigError(None, "--scale", f"{scale!r} makes the {self.width} x {self.height} camera {w} x {h} pixels "
+                           f"(each side must be 1..{MAX_IMAGE_SIDE})")
         sx, sy = w / self.width, h / self.height
         K = self.K.copy()
         K[0, 0] *= sx
@@ -140,11 +154,13 @@ class Camera:
 
     @classmethod
     def from_dict(cls, d, source=None, where: str = "camera") -> "Camera":
-        from lumimvs.rig.validate import matrix, positive_int, require
+        from lumimvs.rig.validate import matrix, positive_int, require, unknown_keys
 
+        require(d, (), source, where)
+        unknown_keys(d, CAMERA_KEYS, source, where)
         require(d, ("width", "height", "K", "cam_from_world"), source, where)
-        width = positive_int(d["width"], source, f"{where}.width")
-        height = positive_int(d["height"], source, f"{where}.height")
+        width = positive_int(d["width"], source, f"{where}.width", MAX_IMAGE_SIDE)
+        height = positive_int(d["height"], source, f"{where}.height", MAX_IMAGE_SIDE)
         K = matrix(d["K"], (3, 3), source, f"{where}.K")
         if K[0, 0] <= 0 or K[1, 1] <= 0:
             raise RigError(source, f"{where}.K", "focal lengths fx, fy must be positive")
@@ -152,6 +168,7 @@ class Camera:
             raise RigError(source, f"{where}.K", "must have the form [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
         dist = matrix(d.get("dist", [0.0] * 5), (5,), source, f"{where}.dist")
         cfw = d["cam_from_world"]
+        unknown_keys(cfw, ("R", "t"), source, f"{where}.cam_from_world")
         require(cfw, ("R", "t"), source, f"{where}.cam_from_world")
         R = matrix(cfw["R"], (3, 3), source, f"{where}.cam_from_world.R")
         t = matrix(cfw["t"], (3,), source, f"{where}.cam_from_world.t")

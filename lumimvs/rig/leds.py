@@ -69,16 +69,21 @@ class AngularProfile:
     def from_dict(cls, d: Any, source=None, where: str = "leds.profile") -> "AngularProfile":
         if not isinstance(d, dict):
             raise RigError(source, where, f"expected an object, got {type(d).__name__}")
+        from lumimvs.rig.validate import unknown_keys
+
         kind = d.get("type")
-        if kind not in PROFILE_KINDS:
+        if not isinstance(kind, str) or kind not in PROFILE_KINDS:
             raise RigError(source, f"{where}.type", f"must be one of {PROFILE_KINDS}, got {kind!r}")
+        unknown_keys(d, {"cosine": ("type",), "cosine_power": ("type", "exponent"),
+                         "table": ("type", "angles_deg", "values")}[kind], source, where)
         if kind == "cosine":
             return cls("cosine")
         if kind == "cosine_power":
             if "exponent" not in d:
                 raise RigError(source, f"{where}.exponent", "missing")
             e = d["exponent"]
-            if not isinstance(e, (int, float)) or not np.isfinite(e) or e <= 0:
+            if isinstance(e, bool) or not isinstance(e, (int, float)) or not np.isfinite(float(e) if abs(e) < 1e308 else np.inf) \
+                    or e <= 0:
                 raise RigError(source, f"{where}.exponent", f"must be a positive number, got {e!r}")
             return cls("cosine_power", exponent=float(e))
         for key in ("angles_deg", "values"):
@@ -99,7 +104,7 @@ class AngularProfile:
 def _float_tuple(x, source, where) -> tuple[float, ...]:
     try:
         arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise RigError(source, where, "must be a list of numbers") from None
     if arr.ndim != 1:
         raise RigError(source, where, f"must be a flat list of numbers, got shape {arr.shape}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,10 +16,21 @@ from lumimvs.rig.camera import Camera
 from lumimvs.rig.layout import BoxLayout
 from lumimvs.rig.leds import AngularProfile, LedArray, validate_led_arrays
 from lumimvs.rig.turntable import Turntable
-from lumimvs.rig.validate import matrix, number, positive_int, require
+from lumimvs.rig.validate import RigWarning, matrix, number, positive_int, require, unknown_keys
 
 RIG_FORMAT = "lumimvs.rig"
 RIG_VERSION = 1
+RIG_KEYS = ("format", "version", "units", "name", "leds", "camera", "turntable", "working_volume", "radiometric_scale")
+LED_KEYS = ("profile", "box", "positions", "normals", "file", "intensity", "intensities")
+BOX_KEYS = ("leds_per_side", "pitch", "half_extent")
+MAX_LEDS_PER_SIDE = 1024
+"""Box faces of at most 1024 x 1024 LEDs (6.3 M LEDs; the paper's rig has 64 x 64)."""
+MAX_VIEWS = 10000
+"""Turntable views at most (the paper's 24; a number beyond this is a typo, and allocates per view)."""
+MAX_INTENSITY = 1e30
+"""LED intensities above this overflow the float32 renderer once divided by r^2 and summed."""
+MAX_COORDINATE = 1e7
+"""LED positions and the camera centre within 10 km of the origin (mm); beyond, a unit mistake."""
 
 
 @dataclass
@@ -77,6 +89,8 @@ class Rig:
     @classmethod
     def from_dict(cls, d, source=None, base_dir: Path | None = None) -> "Rig":
         """Build a rig from its JSON document; every problem raises ``RigError`` naming the field."""
+        require(d, (), source, "")
+        unknown_keys(d, RIG_KEYS, source, "")
         require(d, ("format", "leds", "camera", "turntable"), source, "")
         if d["format"] != RIG_FORMAT:
             raise RigError(source, "format", f"expected {RIG_FORMAT!r}, got {d['format']!r}")
@@ -89,6 +103,7 @@ class Rig:
         camera = Camera.from_dict(d["camera"], source)
         turntable = _turntable_from_dict(d["turntable"], source)
         wv = d.get("working_volume", {"min": [-75, -75, -30], "max": [75, 75, 120]})
+        unknown_keys(wv, ("min", "max"), source, "working_volume")
         require(wv, ("min", "max"), source, "working_volume")
         lo = matrix(wv["min"], (3,), source, "working_volume.min")
         hi = matrix(wv["max"], (3,), source, "working_volume.max")
@@ -98,7 +113,71 @@ class Rig:
         name = d.get("name", "custom")
         if not isinstance(name, str):
             raise RigError(source, "name", "must be a string")
-        return cls(leds, camera, turntable, np.stack([lo, hi]), scale, name)
+        rig = cls(leds, camera, turntable, np.stack([lo, hi]), scale, name)
+        for w in rig.check(source):
+            warnings.warn(w, RigWarning, stacklevel=2)
+        return rig
+
+    def check(self, source=None) -> list[str]:
+        """Physical sanity of the rig: raises ``RigError`` for what cannot be a working lightstage
+        (LEDs emitting away from the working volume, no light at all, absurd sizes, a camera that
+        does not see the working volume, two views at one angle) and returns warnings for what a
+        real rig may have (dead LEDs, part of the working volume outside the image)."""
+        warn = []
+        leds, cam = self.leds, self.camera
+        lo, hi = self.working_volume
+        far = np.abs(leds.positions).max(axis=1) > MAX_COORDINATE
+        if far.any():
+            raise RigError(source, "leds.positions", f"LED {int(np.argmax(far))} is more than {MAX_COORDINATE:g} mm "
+                           "from the origin (units are mm)")
+        # an LED lights the working volume if some point of it (on the turntable: the box around the
+        # swept cylinder) lies in front of the LED's emission plane; the maximum is at a corner
+        r = float(np.max(np.abs(np.stack([lo[:2], hi[:2]]))))
+        corners = np.array([[x, y, z] for x in (-r, r) for y in (-r, r) for z in (lo[2], hi[2])])
+        facing = np.einsum("lj,lcj->lc", leds.normals, corners[None] - leds.positions[:, None]).max(axis=1)
+        away = facing <= 0
+        if away.any():
+            raise RigError(source, "leds.normals", f"{int(away.sum())} LED(s) emit away from the working volume "
+                           f"(first: LED {int(np.argmax(away))}); emission normals point into the box")
+        e = leds.intensities
+        if not np.any(e > 0):
+            raise RigError(source, "leds.intensity", "every LED has intensity 0: nothing lights the object")
+        if e.max() > MAX_INTENSITY:
+            raise RigError(source, "leds.intensities", f"absurd intensity {e.max():g} (at most {MAX_INTENSITY:g}; "
+                           "the float32 renderer overflows)")
+        if np.any(e == 0):
+            warn.append(f"{source or '<rig>'}: field 'leds.intensities': {int(np.sum(e == 0))} LED(s) have intensity 0 "
+                        "(dead LEDs?)")
+        if np.abs(cam.center).max() > MAX_COORDINATE:
+            raise RigError(source, "camera.cam_from_world.t", f"the camera centre {cam.center.tolist()} is more than "
+                           f"{MAX_COORDINATE:g} mm from the origin (units are mm)")
+        # the cylinder the working volume sweeps on the turntable (as the presets frame it): rims and axis
+        radius = float(np.max(np.abs(np.stack([lo[:2], hi[:2]]))))
+        phi = np.linspace(0, 2 * np.pi, 72, endpoint=False)
+        rim = np.concatenate([np.stack([radius * np.cos(phi), radius * np.sin(phi), np.full_like(phi, z)], -1)
+                              for z in (lo[2], hi[2])])
+        axis_pts = np.array([[0.0, 0.0, lo[2]], [0.0, 0.0, (lo[2] + hi[2]) / 2], [0.0, 0.0, hi[2]]])
+        pts = np.concatenate([axis_pts, rim])
+        pc = pts @ cam.cam_from_world[:3, :3].T + cam.cam_from_world[:3, 3]
+        uv, z = cam.project(pts)
+        with np.errstate(invalid="ignore"):
+            inside = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] <= cam.width - 0.5) & (uv[:, 1] >= -0.5) \
+                & (uv[:, 1] <= cam.height - 0.5)
+        if pc[1, 2] <= 0 or not inside[:3].any():
+            raise RigError(source, "camera", "the camera does not see the working volume (its centre on the turntable "
+                           f"axis, {axis_pts[1].tolist()} mm, is {'behind the camera' if pc[1, 2] <= 0 else 'outside the image'})")
+        if not inside.all():
+            warn.append(f"{source or '<rig>'}: field 'camera': {int((~inside).sum())} of {len(pts)} points of the volume "
+                        "swept by the working volume lie outside the image (objects there are cut off)")
+        ang = np.mod(self.turntable.angles, 2 * np.pi)
+        order = np.argsort(ang)
+        gaps = np.diff(np.concatenate([ang[order], ang[order[:1]] + 2 * np.pi]))
+        if len(ang) > 1 and gaps.min() < 1e-9:
+            k = int(np.argmin(gaps))
+            i, j = sorted((int(order[k]), int(order[(k + 1) % len(ang)])))
+            raise RigError(source, "turntable.angles", f"views {i} and {j} have the same angle "
+                           f"({ang[i]:.9f} rad): two photos of one pose give the stereo nothing")
+        return warn
 
     def save(self, path: str | Path) -> Path:
         """Write ``rig.json`` atomically."""
@@ -110,8 +189,14 @@ class Rig:
         if not path.is_file():
             raise RigError(path, None, "no such file")
         try:
-            d = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
+            text = path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise RigError(path, None, f"not UTF-8 text (byte {e.start}: {e.reason}); rig.json is JSON in UTF-8") from None
+        except OSError as e:
+            raise RigError(path, None, f"not readable ({e.strerror})") from None
+        try:
+            d = json.loads(text)
+        except (json.JSONDecodeError, RecursionError) as e:
             raise RigError(path, None, f"not valid JSON ({e})") from None
         return cls.from_dict(d, source=path, base_dir=path.parent)
 
@@ -137,6 +222,7 @@ class Rig:
 def _leds_from_dict(d, source, base_dir) -> LedArray:
     if not isinstance(d, dict):
         raise RigError(source, "leds", "expected an object")
+    unknown_keys(d, LED_KEYS, source, "leds")
     profile = AngularProfile.from_dict(d.get("profile", {"type": "cosine"}), source)
     forms = [k for k in ("box", "positions", "file") if k in d]
     if len(forms) != 1:
@@ -145,8 +231,9 @@ def _leds_from_dict(d, source, base_dir) -> LedArray:
     intens = None
     if "box" in d:
         b = d["box"]
-        require(b, ("leds_per_side", "pitch", "half_extent"), source, "leds.box")
-        n = positive_int(b["leds_per_side"], source, "leds.box.leds_per_side")
+        unknown_keys(b, BOX_KEYS, source, "leds.box")
+        require(b, BOX_KEYS, source, "leds.box")
+        n = positive_int(b["leds_per_side"], source, "leds.box.leds_per_side", MAX_LEDS_PER_SIDE)
         pitch = number(b["pitch"], source, "leds.box.pitch", positive=True)
         half = matrix(b["half_extent"], (3,), source, "leds.box.half_extent")
         try:
@@ -159,6 +246,8 @@ def _leds_from_dict(d, source, base_dir) -> LedArray:
         pos = matrix(d["positions"], (-1, 3), source, "leds.positions")
         nor = matrix(d["normals"], (-1, 3), source, "leds.normals")
     else:
+        if not isinstance(d["file"], str):
+            raise RigError(source, "leds.file", f"expected a file name, got {d['file']!r}")
         path = Path(d["file"]) if base_dir is None else base_dir / d["file"]
         if not path.is_file():
             raise RigError(source, "leds.file", f"{path}: no such file")
@@ -175,12 +264,9 @@ def _leds_from_dict(d, source, base_dir) -> LedArray:
         if "intensities" in arrays:
             intens = matrix(arrays["intensities"], (len(pos),), path, "intensities")
     if "intensities" in d:
-        try:
-            intens = np.asarray(d["intensities"], dtype=np.float64)
-        except (TypeError, ValueError):
-            raise RigError(source, "leds.intensities", "must be a list of numbers") from None
+        intens = matrix(d["intensities"], (len(pos),), source, "leds.intensities")
     elif "intensity" in d:
-        intens = np.full(len(pos), number(d["intensity"], source, "leds.intensity"))
+        intens = np.full(len(pos), number(d["intensity"], source, "leds.intensity", nonnegative=True))
     if intens is None:
         raise RigError(source, "leds.intensity", "missing (give 'intensity' or 'intensities')")
     validate_led_arrays(pos, nor, intens, source)
@@ -188,13 +274,16 @@ def _leds_from_dict(d, source, base_dir) -> LedArray:
 
 
 def _turntable_from_dict(d, source) -> Turntable:
+    unknown_keys(d, ("num_views", "angles"), source, "turntable")
     if not isinstance(d, dict) or ("num_views" in d) == ("angles" in d):
         raise RigError(source, "turntable", "give exactly one of 'num_views' or 'angles' (radians)")
     if "num_views" in d:
-        return Turntable.uniform(positive_int(d["num_views"], source, "turntable.num_views"))
+        return Turntable.uniform(positive_int(d["num_views"], source, "turntable.num_views", MAX_VIEWS))
     angles = matrix(d["angles"], (-1,), source, "turntable.angles")
     if len(angles) == 0:
         raise RigError(source, "turntable.angles", "empty")
+    if len(angles) > MAX_VIEWS:
+        raise RigError(source, "turntable.angles", f"{len(angles)} views is absurd (at most {MAX_VIEWS})")
     return Turntable(angles)
 
 
@@ -236,13 +325,16 @@ def _framing_camera(eye, working_volume, sensor, margin: float = 0.04) -> Camera
 
 
 def make_box_rig(name: str, leds_per_side: int, pitch: float, num_views: int = 24, scale: float = 1.0) -> Rig:
+    if num_views is None or isinstance(num_views, bool) or not isinstance(num_views, (int, np.integer)) \
+            or not 1 <= num_views <= MAX_VIEWS:
+        raise RigError(None, "--views", f"must be an integer from 1 to {MAX_VIEWS}, got {num_views!r}")
     layout = BoxLayout(leds_per_side, pitch, PAPER_BOX_HALF_EXTENT)
     pos, nor = layout.geometry()
     profile = AngularProfile("cosine")
     intensity = unit_fullon_intensity(pos, nor, profile)
     leds = LedArray(pos, nor, np.full(len(pos), intensity), profile, layout)
     camera = _framing_camera(np.array(PAPER_CAMERA_EYE), DEFAULT_WORKING_VOLUME, PAPER_SENSOR)
-    if scale != 1.0:
+    if scale != 1.0 or not np.isfinite(scale):
         camera = camera.scaled(scale)
     return Rig(leds, camera, Turntable.uniform(num_views), DEFAULT_WORKING_VOLUME.copy(), 1.0, name)
 
@@ -264,9 +356,11 @@ def get_preset(name: str, scale: float = 1.0, num_views: int = 24) -> Rig:
 def load_rig(spec: str | Path, scale: float | None = None) -> Rig:
     """A preset name or a path to ``rig.json``; ``scale`` (if given) resamples the camera."""
     if str(spec) in PRESETS:
-        return get_preset(str(spec), scale=scale or 1.0)
+        return get_preset(str(spec), scale=1.0 if scale is None else scale)
     path = Path(spec)
     if not path.exists():
         raise RigError(path, None, f"no such file, and not a preset ({', '.join(PRESETS)})")
+    if path.is_dir():
+        raise RigError(path, None, "is a folder; give a rig.json file or a preset name")
     rig = Rig.load(path)
-    return rig.scaled(scale) if scale else rig
+    return rig.scaled(scale) if scale is not None else rig

@@ -33,7 +33,14 @@ class Turntable:
 
     @classmethod
     def uniform(cls, num_views: int) -> "Turntable":
-        """``num_views`` views at ``theta_i = 2 pi i / num_views``."""
+        """``num_views`` views at ``theta_i = 2 pi i / num_views``; 1 to ``MAX_VIEWS`` views (a
+        ``RigError`` naming ``--views`` otherwise: a typo must not allocate per view)."""
+        from lumimvs.errors import RigError
+        from lumimvs.rig.rig import MAX_VIEWS
+
+        if isinstance(num_views, bool) or not isinstance(num_views, (int, np.integer)) or not 1 <= num_views <= MAX_VIEWS:
+            raise RigError(None, "turntable.num_views", f"the number of views (--views) must be an integer from 1 to "
+                           f"{MAX_VIEWS}, got {num_views!r}")
         return cls(2 * np.pi * np.arange(num_views) / num_views)
 
     @property

@@ -122,3 +122,68 @@ def test_16bit_rgb_capture_loads_bit_exact(tmp_path):
     raw = read_image(out / "views/00/fullon.png")
     assert raw.dtype == np.uint16 and raw.shape == (94, 128, 3) and len(np.unique(raw)) > 1000
     np.testing.assert_array_equal(cap.photo(0, "fullon"), raw.astype(np.float32) / np.float32(65535) * np.float32(cap.photo_scale["fullon"]))
+
+
+# ------------------------------------------------------------ strictness (issue 17)
+def _linear_capture(tmp_path):
+    out = tmp_path / "lin"
+    run(SimulateConfig(scene="glossy-blob", rig="lightstage-lite", scale=1 / 32, views=2, supersample=1, shadows=False,
+                       noise=False, patterns=("matrix", "fullon"), pattern_file=str(_pattern_file(tmp_path)),
+                       file_type="tiff"), out, progress=False)
+    return out
+
+
+def _pattern_file(tmp_path):
+    W = np.random.default_rng(0).normal(size=(3, 1536))
+    path = tmp_path / "W.npy"
+    np.save(path, W)
+    return path
+
+
+@pytest.mark.parametrize("edit,match", [
+    (lambda d: d.__setitem__("pattern_set", d.pop("pattern_sets")), r"field 'pattern_set'.*did you mean 'pattern_sets'"),
+    (lambda d: d["image"].__setitem__("bitdepth", d["image"].pop("bit_depth")), r"image\.bitdepth.*did you mean 'bit_depth'"),
+    (lambda d: d["views"][0].__setitem__("thetta", 0.0), r"views\[0\]\.thetta.*did you mean 'theta'"),
+    (lambda d: d["photos"]["fullon"].__setitem__("scael", 1.0), r"photos\.fullon\.scael.*did you mean 'scale'"),
+    (lambda d: d["pattern_sets"][0].__setitem__("phtos", []), r"pattern_sets\[0\]\.phtos.*did you mean 'photos'"),
+    (lambda d: d["views"][1].__setitem__("theta", float("nan")), r"views\[1\]\.theta.*finite"),
+    (lambda d: d["views"].append(dict(d["views"][0])), r"views\[4\]\.index.*listed twice"),
+    (lambda d: d["views"].__setitem__(1, {**d["views"][1], "dir": d["views"][0]["dir"]}), r"views\[1\]\.dir.*listed twice"),
+    (lambda d: d["views"][0].__setitem__("dir", "../../elsewhere"), r"views\[0\]\.dir.*inside the capture"),
+    (lambda d: [s["photos"].append("face_+x") for s in d["pattern_sets"] if s["kind"] == "fullon"],
+     r"a fullon set has 1 photo"),
+    (lambda d: d["views"][0].__setitem__("index", True), r"views\[0\]\.index"),
+])
+def test_capture_json_strictness(cap, edit, match):
+    _edit_json(cap, edit)
+    with pytest.raises(FormatError, match=match):
+        load_capture(cap)
+
+
+@pytest.mark.parametrize("key,value,match", [("scale_neg", -1.0, "negative factor"), ("scale_pos", float("nan"), "finite"),
+                                             ("scale_pos", "abc", "finite")])
+def test_linear_set_factors_are_checked(tmp_path, key, value, match, capsys):
+    out = _linear_capture(tmp_path)
+    assert check_capture(out).ok
+
+    def edit(d):
+        s = next(s for s in d["pattern_sets"] if s["kind"] == "linear")
+        s[key][1] = value
+    _edit_json(out, edit)
+    with pytest.raises(FormatError, match=rf"pattern_sets\[0\]\.{key}.*{match}"):
+        load_capture(out)
+    capsys.readouterr()
+    assert main(["capture", "check", str(out)]) == 2  # capture check used to report nothing
+    assert key in capsys.readouterr().err
+
+
+def test_capture_check_prints_the_rigs_warnings(cap, capsys):
+    d = json.loads((cap / "rig.json").read_text())
+    n = len(load_capture(cap).rig.leds)
+    d["leds"].pop("intensity")
+    d["leds"]["intensities"] = [1.0] * (n - 2) + [0.0, 0.0]
+    (cap / "rig.json").write_text(json.dumps(d))
+    assert check_capture(cap).warnings and check_capture(cap).ok
+    capsys.readouterr()
+    assert main(["capture", "check", str(cap)]) == 0
+    assert "warning:" in capsys.readouterr().out

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from lumimvs.errors import FormatError
-from lumimvs.io.images import read_image, write_image
+from lumimvs.io.images import read_image, write_image, write_png
 
 
 @pytest.mark.parametrize("shape,dtype", [((37, 53, 3), np.uint16), ((37, 53), np.uint16), ((20, 11, 3), np.uint8),
@@ -67,3 +67,31 @@ def test_png_with_alpha_palette_or_cut_short_is_refused(tmp_path, rng):
     (tmp_path / "cut.png").write_bytes(data[: len(data) // 2])
     with pytest.raises(FormatError, match="cut.png.*not a readable PNG"):
         read_image(tmp_path / "cut.png")
+
+
+def test_forged_png_header_is_refused_before_decoding(tmp_path, monkeypatch):
+    import struct
+    import zlib
+
+    import imagecodecs
+
+    from lumimvs.io.images import read_image, read_png
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", 100000, 100000, 16, 2, 0, 0, 0)  # 100000 x 100000 16-bit RGB: 56 GiB
+    p = tmp_path / "huge.png"
+    p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 100)) + chunk(b"IEND", b""))
+
+    def no_decode(*a, **k):
+        raise AssertionError("decoded a PNG whose header is absurd")
+    monkeypatch.setattr(imagecodecs, "png_decode", no_decode)
+    with pytest.raises(FormatError, match=r"huge\.png.*100000 x 100000"):
+        read_png(p)
+    small = tmp_path / "small.png"
+    monkeypatch.undo()
+    write_png(small, np.zeros((12, 10), np.uint8))
+    monkeypatch.setattr(imagecodecs, "png_decode", no_decode)
+    with pytest.raises(FormatError, match=r"small\.png.*size 10x12, expected 128x94"):
+        read_image(small, (128, 94))  # a capture's photo of the wrong size: refused from the header

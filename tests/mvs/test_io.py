@@ -117,3 +117,36 @@ def test_write_read_maps(tmp_path):
     assert paths["preview_depth"].read_bytes()[:4] == b"\x89PNG"
     with pytest.raises(FormatError, match="no such file"):
         read_maps(tmp_path, "04")
+
+
+# ------------------------------------------------------------ malformed PLY (issue 17)
+@pytest.mark.parametrize("body,match", [
+    (b"ply\nformat binary_little_endian 1.0\nelement vertex -5\nproperty float x\nproperty float y\n"
+     b"property float z\nend_header\n" + b"\0" * 48, "COUNT >= 0"),
+    (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+     b"1 2 3\n4 5\n7 8 9\n", r"vertex 1 .* has 2 values"),
+    (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+     b"1 2 3\n4 5 six\n", "not numbers"),
+    (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+     b"1 2 3\nnan 5 6\n", "NaN or inf"),
+    (b"ply\nformat ascii 1.0\nelement vertex lots\nproperty float x\nend_header\n", "COUNT"),
+    (b"ply\nformat\nend_header\n", "format"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header", "line break"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float\nend_header\n", "property TYPE NAME"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+     b"1 2 \xff\n", "non-ASCII"),
+])
+def test_malformed_ply_is_a_clear_error(tmp_path, body, match):
+    p = tmp_path / "bad.ply"
+    p.write_bytes(body)
+    with pytest.raises(FormatError, match=match) as e:
+        read_points_ply(p)
+    assert "bad.ply" in str(e.value)
+
+
+def test_negative_vertex_count_does_not_read_the_whole_file(tmp_path):
+    # np.frombuffer(count=-1) reads everything: a negative count used to load the faces as points
+    p = write_points_ply(tmp_path / "p.ply", np.zeros((4, 3)))
+    p.write_bytes(p.read_bytes().replace(b"element vertex 4", b"element vertex -1"))
+    with pytest.raises(FormatError):
+        read_ply(p)

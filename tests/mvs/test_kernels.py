@@ -140,3 +140,29 @@ def test_plane_both_backends():
     dc = np.abs(out["numba"][1] - out["torch"][1])
     print("cost difference where the depths agree: median", np.median(dc[same]), "max", dc[same].max())
     assert np.median(dc[same]) < 1e-5 and dc[same].max() < 1e-2
+
+
+def test_threading_layer_is_workqueue_when_the_renderer_runs_first():
+    """numba fixes its threading layer at the first parallel launch: the demo renders (render
+    kernels) before it reconstructs, so the choice must be made where both kernel modules see it."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, numba\n"
+        "from lumimvs.rig import get_preset\n"
+        "from lumimvs.render.lumitexel import render_lumitexels\n"
+        "from lumimvs.render.points import SurfacePoints\n"
+        "P = 64\n"
+        "n = np.tile([0.0, 0, 1], (P, 1)); t = np.tile([1.0, 0, 0], (P, 1))\n"
+        "pts = SurfacePoints(np.zeros((P, 3)), n, t, np.full(P, 0.5), np.full(P, 0.5), np.full(P, 0.2), np.full(P, 0.2))\n"
+        "render_lumitexels(pts, get_preset('lightstage-lite'), 0.0)\n"
+        "first = numba.threading_layer()\n"
+        "import lumimvs.mvs.kernels\n"
+        "print(first, numba.threading_layer())\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["workqueue", "workqueue"]
