@@ -14,6 +14,7 @@ import click
 import numpy as np
 
 from lumimvs import __version__
+from lumimvs.cli_types import OUT_DIR, OUT_FILE, SCALE, VIEWS
 from lumimvs.errors import LumimvsError
 
 
@@ -30,7 +31,8 @@ def rig():
 
 
 _SPEC = click.argument("spec", metavar="PRESET|RIG.json")
-_SCALE = click.option("--scale", type=float, default=None, help="Resample the camera image (0.125: 4096x3000 -> 512x375).")
+_SCALE = click.option("--scale", type=SCALE, default=None,
+                      help="Resample the camera image, in (0, 1] (0.125: 4096x3000 -> 512x375).")
 
 
 @rig.command("show")
@@ -63,7 +65,7 @@ def rig_show(spec, scale, as_json):
 @rig.command("export")
 @_SPEC
 @_SCALE
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="rig.json to write.")
+@click.option("--out", type=OUT_FILE, required=True, help="rig.json to write.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing file.")
 def rig_export(spec, scale, out, overwrite):
     """Write a rig as rig.json (e.g. a preset, to edit with your calibration)."""
@@ -77,7 +79,7 @@ def rig_export(spec, scale, out, overwrite):
 
 @rig.command("plot")
 @_SPEC
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="PNG to write.")
+@click.option("--out", type=OUT_FILE, required=True, help="PNG to write.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing file.")
 def rig_plot(spec, out, overwrite):
     """Draw the rig: LED box, camera frustum, working volume, and the LED cross layout."""
@@ -92,11 +94,11 @@ def rig_plot(spec, out, overwrite):
 
 # --------------------------------------------------------------------- demo
 @cli.command()
-@click.option("--out", type=click.Path(path_type=Path), default=Path("out/demo"), show_default=True,
+@click.option("--out", type=OUT_DIR, default=Path("out/demo"), show_default=True,
               help="Folder for the capture, the reconstructions and report.md (reruns resume).")
 @click.option("--scene", default="glossy-blob", show_default=True, help="Built-in scene (lumimvs simulate --list-scenes).")
-@click.option("--scale", type=float, default=0.125, show_default=True, help="Camera scale (0.125: 512 x 375).")
-@click.option("--views", type=click.IntRange(min=2), default=None, help="Turntable views (default: the rig's, 24).")
+@click.option("--scale", type=SCALE, default=0.125, show_default=True, help="Camera scale in (0, 1] (0.125: 512 x 375).")
+@click.option("--views", type=VIEWS, default=None, help="Turntable views (default: the rig's, 24).")
 @click.option("--method", "methods", multiple=True, type=click.Choice(["features", "fullon", "albedo-normal"]),
               help="Methods to run (repeatable; default all three).")
 @click.option("--model", default="default", show_default=True, help="Model folder (default: the shipped model).")
@@ -116,8 +118,10 @@ from lumimvs.features.commands import register as _register_features  # noqa: E4
 from lumimvs.train.commands import register as _register_train  # noqa: E402
 from lumimvs.evaluate.commands import register as _register_evaluate  # noqa: E402
 from lumimvs.datasets.commands import register as _register_diligent  # noqa: E402
+from lumimvs.export.commands import register as _register_export  # noqa: E402
 
-for _register in (_register_capture, _register_features, _register_train, _register_evaluate, _register_diligent):
+for _register in (_register_capture, _register_features, _register_train, _register_evaluate, _register_diligent,
+                  _register_export):
     _register(cli)
 
 

@@ -58,6 +58,18 @@ class DemoConfig:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    def validate(self) -> None:
+        """``LumimvsError`` naming the field for a value its command-line option would refuse."""
+        from lumimvs.cli_types import NON_NEGATIVE, POSITIVE, SCALE, VIEWS, check_number
+
+        check_number("DemoConfig", "scale", self.scale, SCALE)
+        check_number("DemoConfig", "views", self.views, VIEWS, optional=True)
+        check_number("DemoConfig", "measurement_noise", self.measurement_noise, NON_NEGATIVE)
+        if not self.taus:
+            raise LumimvsError("DemoConfig: field 'taus': needs at least one threshold")
+        for t in self.taus:
+            check_number("DemoConfig", "taus", t, POSITIVE)
+
 
 def _reconstruct_config(cfg: DemoConfig, method: str):
     from lumimvs.features.transform import FeatureConfig
@@ -103,7 +115,8 @@ def run_scene(cfg: DemoConfig, capture_dir: Path, rec_root: Path, progress: bool
         t0 = time.perf_counter()
         ply = reconstruct(_reconstruct_config(cfg, method), capture_dir, rec, overwrite=overwrite, progress=progress)
         seconds = time.perf_counter() - t0
-        m = evaluate_reconstruction(ply, capture_dir, list(cfg.taus), out_dir=rec)
+        # the reconstruction was checked against its inputs above: its evaluation is redone with it
+        m = evaluate_reconstruction(ply, capture_dir, list(cfg.taus), out_dir=rec, overwrite=True)
         out[method] = {"accuracy": m["accuracy"], "completeness": m["completeness"], "fscore": m["fscore"],
                        "taus": list(cfg.taus), "n_points": m["n_points"], "points": str(ply), "seconds": seconds}
     return out
@@ -311,8 +324,11 @@ def quality_json(scene: str, results: dict, tau: float = 1.0) -> dict:
 def run_demo(out: str | Path, cfg: DemoConfig | None = None, progress: bool = True, overwrite: bool = False) -> Path:
     """The whole demo into ``out``; returns the path of ``report.md``. Reruns resume finished work;
     ``overwrite`` recomputes everything."""
+    from lumimvs.io.files import check_output_dir
+
     cfg = cfg or DemoConfig()
-    out = Path(out)  # created by the capture (nothing is written if the configuration is bad)
+    cfg.validate()
+    out = check_output_dir(out)  # created by the capture (nothing is written if the configuration is bad)
     t0 = time.perf_counter()
     capture_dir = simulate_capture(cfg, out / "capture", progress, overwrite)
     t_sim = time.perf_counter() - t0

@@ -8,6 +8,10 @@ a killed reconstruction resumes where it stopped (per view for PatchMatch)::
     REC/mvs/{depth,normal,cost,colmap,preview}/   geometric pass (the final maps), per view
     REC/points.ply                                fused points, object frame, with normals, colour, views
     REC/reconstruct.json                          the resolved configuration (written last)
+
+Every record says what it was made from (``made_from``, ``lumimvs.io.provenance``): a rerun reuses
+a stage's files only if they were made from the same capture, model and settings, and refuses
+otherwise unless ``overwrite``.
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ from lumimvs.capture.format import load_capture
 from lumimvs.errors import LumimvsError
 from lumimvs.features.transform import FeatureConfig, resolve_device
 from lumimvs.features.transform import run as run_features
-from lumimvs.io.files import check_same_settings, write_json_atomic
+from lumimvs.io.files import check_output_dir, write_json_atomic
+from lumimvs.io.provenance import check_rerun
 from lumimvs.io.images import read_image
 from lumimvs.io.ply import write_points_ply
 from lumimvs.mvs.fusion import FusionConfig, fuse
@@ -97,9 +102,11 @@ _LATER_PATCHMATCH_FIELDS = {"view_selection": "hypothesis", "cost_truncation": N
 
 
 def patchmatch_views(images, masks, K, cams, pm: PatchMatchConfig, rec: Path, overwrite: bool = False,
-                     progress: bool = True) -> Path:
+                     progress: bool = True, made_from: dict | None = None) -> Path:
     """The photometric pass over every view, then (``pm.geom_consistency``) the geometric pass,
     each view's maps written as it finishes and skipped when already there (unless ``overwrite``).
+    ``made_from``: the identity of the images (``features_identity``), recorded in
+    ``mvs/patchmatch.json`` with the options; maps made from others are refused.
     Returns the folder of the final maps (``REC/mvs`` or ``REC/mvs/photometric``)."""
     V = len(images)
     device = images[0].device
@@ -111,13 +118,15 @@ def patchmatch_views(images, masks, K, cams, pm: PatchMatchConfig, rec: Path, ov
 
     settings = rec / "mvs" / "patchmatch.json"
     if settings.exists() and not overwrite:
-        check_same_settings(settings, json.loads(settings.read_text()), pm.to_dict(), ("backend", "chunk_size"),
-                            later=_LATER_PATCHMATCH_FIELDS)
+        old = json.loads(settings.read_text())
+        old_from = old.pop("made_from", None)
+        check_rerun(settings, old_from, made_from or {}, old, pm.to_dict(), ("backend", "chunk_size"),
+                    later=_LATER_PATCHMATCH_FIELDS)
     else:
         if not overwrite and any(any((d / "depth").glob("*.npy")) for d in (photo_dir, geo_dir)):
             raise LumimvsError(f"{rec / 'mvs'}: depth maps without {settings.name} (made by an older lumimvs, settings "
                                "unknown); pass --overwrite to redo them or choose another output folder")
-        write_json_atomic(settings, pm.to_dict())
+        write_json_atomic(settings, {**pm.to_dict(), "made_from": made_from or {}})
     bar = tqdm(total=2 * V if pm.geom_consistency else V, desc="patchmatch", unit="pass", disable=not progress)
     for v in range(V):
         if not done(photo_dir, v):
@@ -139,10 +148,31 @@ def patchmatch_views(images, masks, K, cams, pm: PatchMatchConfig, rec: Path, ov
     return final_dir
 
 
+def features_identity(rec: Path) -> dict:
+    """What the feature maps in ``rec`` were made from, and how (their ``config.json``): the
+    ``made_from`` of the stages that read them."""
+    doc = json.loads((rec / "features" / "config.json").read_text())
+    how = {k: v for k, v in doc.get("config", doc).items() if k not in ("device", "batch", "model", "made_from")}
+    return {**(doc.get("made_from") or {}), "features": how}
+
+
+def with_working_volume(pm: PatchMatchConfig, rig) -> PatchMatchConfig:
+    """``pm`` with the rig's working volume where ``pm`` keeps PatchMatchConfig's default one: the
+    depth range of each view comes from where the rig says objects are."""
+    default = PatchMatchConfig()
+    if (tuple(pm.working_volume_min), tuple(pm.working_volume_max)) != (default.working_volume_min,
+                                                                      default.working_volume_max):
+        return pm
+    lo, hi = rig.working_volume
+    return dataclasses.replace(pm, working_volume_min=tuple(float(x) for x in lo),
+                               working_volume_max=tuple(float(x) for x in hi))
+
+
 def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
         progress: bool = True) -> Path:
     """Reconstruct a capture into ``out_dir``; returns the path of ``points.ply``."""
-    rec = Path(out_dir)
+    rec = check_output_dir(out_dir)
+    cfg.features.validate()
     capture = load_capture(capture_dir)
     run_features(cfg.features, capture_dir, rec, overwrite=overwrite, progress=progress)  # REC/features, REC/masks
     V = capture.num_views
@@ -154,12 +184,15 @@ def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, ov
     if capture.rig.camera.has_distortion:
         raise LumimvsError("PatchMatch needs undistorted photos; this rig's camera has distortion (undistort first)")
     cams = cams_from_object(capture)
-    cfg = dataclasses.replace(cfg, patchmatch=resolve_patchmatch(cfg.patchmatch, cfg.features.method))
-    final_dir = patchmatch_views(images, masks, K, cams, cfg.patchmatch, rec, overwrite, progress)
+    pm = with_working_volume(resolve_patchmatch(cfg.patchmatch, cfg.features.method), capture.rig)
+    cfg = dataclasses.replace(cfg, patchmatch=pm)
+    made_from = features_identity(rec)
+    final_dir = patchmatch_views(images, masks, K, cams, cfg.patchmatch, rec, overwrite, progress, made_from)
     maps = [read_maps(final_dir, f"{v:02d}") for v in range(V)]
     pts = fuse([d for d, _ in maps], [n for _, n in maps], K, cams, _colour_images(capture, rec), cfg.fusion)
     if len(pts) == 0:
         raise LumimvsError(f"{rec}: fusion produced no points (no view pair agreed); check the depth maps in {final_dir}")
     ply = write_points_ply(rec / "points.ply", pts.xyz, normal=pts.normal, color=pts.color, views=pts.views)
-    write_json_atomic(rec / "reconstruct.json", {"capture": str(capture.root), "points": len(pts), **cfg.to_dict()})
+    write_json_atomic(rec / "reconstruct.json", {"capture": str(capture.root), "points": len(pts), **cfg.to_dict(),
+                                                 "made_from": made_from})
     return ply

@@ -360,8 +360,13 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
 
     ``stats``, if given, receives counts and timings (views, samples, render seconds).
     """
+    from lumimvs.cli_types import SCALE, VIEWS, check_number
+    from lumimvs.io.files import check_output_dir
+
     stats = {} if stats is None else stats
-    out = Path(out)
+    check_number("SimulateConfig", "scale", cfg.scale, SCALE)  # load_rig reads 0 as "no resampling"
+    check_number("SimulateConfig", "views", cfg.views, VIEWS, optional=True)
+    out = check_output_dir(out)
     rig = load_rig(cfg.rig, cfg.scale)
     if cfg.views is not None:
         rig = Rig(rig.leds, rig.camera, Turntable.uniform(cfg.views), rig.working_volume, rig.radiometric_scale, rig.name)

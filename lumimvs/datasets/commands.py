@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from lumimvs.cli_types import OUT_DIR, PCA, POSITIVE, finite
+
 _ROOT = click.option("--root", type=click.Path(path_type=Path), required=True,
                      help="DiLiGenT-MV root: the folder holding mvpmsData/ (or mvpmsData itself).")
 _OBJECT = click.option("--object", "obj_name", required=True, help="Object name: bear, buddha, cow, pot2, reading, ...")
@@ -20,7 +22,7 @@ def register(cli: click.Group) -> None:
         """DiLiGenT-MV: read the benchmark, write a virtual one, train and reconstruct for it."""
 
     @diligent.command("synth")
-    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Root to write (ROOT/mvpmsData/<obj>PNG).")
+    @click.option("--out", type=OUT_DIR, required=True, help="Root to write (ROOT/mvpmsData/<obj>PNG).")
     @_OBJECT
     @click.option("--scene", default="glossy-blob", show_default=True, help="Built-in scene or scene JSON.")
     @click.option("--size", type=(click.IntRange(min=8), click.IntRange(min=8)), default=(612, 512), show_default=True,
@@ -89,13 +91,13 @@ def register(cli: click.Group) -> None:
     @diligent.command("train")
     @_ROOT
     @_OBJECT
-    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
+    @click.option("--out", type=OUT_DIR, required=True, help="Run folder.")
     @click.option("--steps", type=click.IntRange(min=1), default=None,
                   help="Total steps, split 1:1:3 over the phases like the paper (default 100K).")
     @click.option("--lights", type=click.IntRange(1, 96), default=96, show_default=True,
                   help="Lights used (a fixed farthest-point subset; the paper's sweep: 96 48 24 12 8 4).")
     @click.option("--k", type=click.IntRange(min=2), default=25, show_default=True, help="Point pairs per batch.")
-    @click.option("--noise", type=click.FloatRange(0, 1, max_open=True), default=0.05, show_default=True,
+    @click.option("--noise", type=finite(0, 1, max_open=True), default=0.05, show_default=True,
                   help="Std of the multiplicative measurement noise.")
     @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
     @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda[:N].")
@@ -136,17 +138,17 @@ def register(cli: click.Group) -> None:
     @diligent.command("reconstruct")
     @_ROOT
     @_OBJECT
-    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Reconstruction folder.")
+    @click.option("--out", type=OUT_DIR, required=True, help="Reconstruction folder.")
     @click.option("--method", type=click.Choice(["features", "mean-photo"]), default="features", show_default=True,
                   help="features: the learned transform (needs --model); mean-photo: the baseline image.")
     @click.option("--model", default=None, help="Model or run folder of lumimvs diligent train.")
-    @click.option("--pca", "pca_components", type=click.IntRange(min=1), default=4, show_default=True,
+    @click.option("--pca", "pca_components", type=PCA, default=4, show_default=True,
                   help="Feature channels kept by the PCA.")
     @click.option("--no-brightness-match", is_flag=True,
                   help="Feed the photos as read, without matching their median brightness to the training samples'.")
-    @click.option("--window-radius", type=click.IntRange(min=0), default=5, show_default=True)
-    @click.option("--iterations", type=click.IntRange(min=1), default=5, show_default=True)
-    @click.option("--source-views", type=click.IntRange(min=1), default=4, show_default=True)
+    @click.option("--window-radius", type=click.IntRange(0, 32), default=5, show_default=True)
+    @click.option("--iterations", type=click.IntRange(1, 1000), default=5, show_default=True)
+    @click.option("--source-views", type=click.IntRange(1, 359), default=4, show_default=True)
     @click.option("--top-k", "top_k", type=click.IntRange(min=1), default=2, show_default=True,
                   help="Multi-view cost: mean of the best K source costs.")
     @click.option("--min-pixels", type=click.IntRange(min=1), default=None,
@@ -178,21 +180,19 @@ def register(cli: click.Group) -> None:
     @_OBJECT
     @click.option("--points", type=click.Path(path_type=Path), required=True,
                   help="points.ply, or a reconstruction folder holding it.")
-    @click.option("--tau", "taus", type=float, multiple=True, default=(1.0,), show_default=True,
+    @click.option("--tau", "taus", type=POSITIVE, multiple=True, default=(1.0,), show_default=True,
                   help="Distance threshold(s), mm; repeat for several.")
-    @click.option("--out", type=click.Path(path_type=Path), default=None,
+    @click.option("--out", type=OUT_DIR, default=None,
                   help="Folder for metrics.json and errors.ply (default: next to the points).")
-    @click.option("--overwrite", is_flag=True, help="Replace an existing metrics.json.")
+    @click.option("--overwrite", is_flag=True, help="Replace an earlier evaluation's metrics.json and errors.ply.")
     def evaluate(root, obj_name, points, taus, out, overwrite):
         """Accuracy / completeness / F-score (fractions) at tau mm against mesh_Gt.ply."""
         from lumimvs.datasets.reconstruct import evaluate as run_eval
-        from lumimvs.io.files import check_writable
 
         if points.is_dir():
             points = points / "points.ply"
         out = out or points.parent
-        check_writable(out / "metrics.json", overwrite)
-        m = run_eval(points, root, obj_name, taus, out_dir=out)
+        m = run_eval(points, root, obj_name, taus, out_dir=out, overwrite=overwrite)
         for i, tau in enumerate(m["tau"]):
             click.echo(f"tau {tau:g} mm: accuracy {m['accuracy'][i]:.4f}, completeness {m['completeness'][i]:.4f}, "
                        f"F {m['fscore'][i]:.4f}")

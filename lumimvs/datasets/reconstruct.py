@@ -21,7 +21,9 @@ Folder::
     REC/points.ply                                   fused points, DiLiGenT world frame, mm
     REC/reconstruct.json                             configuration and timings (written last)
 
-Every stage is skipped when its output exists (a killed run resumes per view) unless ``overwrite``.
+Every stage is skipped when its output exists (a killed run resumes per view) unless ``overwrite``;
+its record says what it was made from (``made_from``: the object folder's identity, the model
+weights, the settings; ``lumimvs.io.provenance``), and files made from anything else are refused.
 
 ``evaluate``: accuracy / completeness / F-score at tau (mm) against ``mesh_Gt.ply``: accuracy
 against dense samples of the whole mesh, completeness against the mesh samples that at least two
@@ -31,6 +33,7 @@ of the dataset's cameras see unoccluded (ray-cast depth maps of the mesh).
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -43,7 +46,8 @@ from lumimvs.datasets.diligent_mv import DiligentObject, open_object
 from lumimvs.errors import LumimvsError
 from lumimvs.features.pca import fit_pca
 from lumimvs.features.transform import resolve_device, transform_measurements
-from lumimvs.io.files import OutputExistsError, atomic_path, write_json_atomic
+from lumimvs.io.files import OutputExistsError, atomic_path, check_output_dir, write_json_atomic
+from lumimvs.io.provenance import check_rerun, folder_identity
 from lumimvs.io.images import write_png
 from lumimvs.io.ply import write_points_ply
 from lumimvs.mvs.fusion import FusionConfig, fuse
@@ -78,6 +82,30 @@ class DiligentReconstructConfig:
         d["patchmatch"] = dataclasses.asdict(self.patchmatch)
         d["fusion"] = dataclasses.asdict(self.fusion)
         return d
+
+    def feature_settings(self) -> dict:
+        """The settings the feature maps depend on (the model by its weights, in ``made_from``)."""
+        return {"method": self.method, "pca_components": self.pca_components,
+                "match_brightness": self.match_brightness if self.method == "features" else None}
+
+    def validate(self) -> None:
+        from lumimvs.cli_types import BATCH, PCA, check_number
+
+        if self.method not in METHODS:
+            raise LumimvsError(f"unknown method {self.method!r}; use one of {', '.join(METHODS)}")
+        check_number("DiligentReconstructConfig", "pca_components", self.pca_components, PCA)
+        check_number("DiligentReconstructConfig", "batch", self.batch, BATCH)
+
+
+def _model_sha(cfg: DiligentReconstructConfig) -> str | None:
+    """The weights checksum of the model the features will be made with (checked again on load)."""
+    if cfg.method != "features":
+        return None
+    from lumimvs.model.network import read_model_card, resolve_model_dir
+
+    if cfg.model is None:
+        raise LumimvsError("method 'features' needs a model (--model RUN, from lumimvs diligent train)")
+    return read_model_card(resolve_model_dir(cfg.model)).get("weights_sha256")
 
 
 def object_sphere(obj: DiligentObject, masks: list[np.ndarray]) -> tuple[np.ndarray, float]:
@@ -159,12 +187,12 @@ def _feature_images(cfg: DiligentReconstructConfig, obj: DiligentObject, masks, 
 def reconstruct(cfg: DiligentReconstructConfig, root: str | Path, name: str, out_dir: str | Path,
                 overwrite: bool = False, progress: bool = True) -> Path:
     """Reconstruct one object into ``out_dir``; returns the path of ``points.ply``."""
-    if cfg.method not in METHODS:
-        raise LumimvsError(f"unknown method {cfg.method!r}; use one of {', '.join(METHODS)}")
-    rec = Path(out_dir)
+    cfg.validate()
+    rec = check_output_dir(out_dir)
     if (rec / "reconstruct.json").exists() and not overwrite:
         raise OutputExistsError(f"{rec}: holds a finished reconstruction; pass --overwrite to redo it")
     obj = open_object(root, name)
+    made_from = {"object": folder_identity(obj.directory), "model_sha256": _model_sha(cfg)}
     if np.any(obj.dist != 0):
         warnings.warn(f"{obj.directory / 'Calib_Results.mat'}: kc (distortion) is not zero; PatchMatch assumes "
                       "undistorted photos and ignores it", stacklevel=2)
@@ -176,8 +204,16 @@ def reconstruct(cfg: DiligentReconstructConfig, root: str | Path, name: str, out
         if not m.any():
             raise LumimvsError(f"{obj.views[v].mask_path}: the mask is empty")
     fdir, mdir = rec / "features", rec / "masks"
-    if overwrite or not (fdir / "config.json").exists():
+    record = fdir / "config.json"
+    if record.exists() and not overwrite:
+        old = json.loads(record.read_text())
+        if "made_from" not in old:
+            raise LumimvsError(f"{record}: made by an older lumimvs, which did not record what the features were "
+                               "made from; pass --overwrite to redo them or choose another output folder")
+        check_rerun(record, old["made_from"], made_from, old.get("config"), cfg.feature_settings())
+    else:
         per_view, pca, info = _feature_images(cfg, obj, masks, progress)
+        info.update(config=cfg.feature_settings(), made_from=made_from)
         for v in range(V):
             fmap = np.zeros((H, W, per_view[v].shape[1]), np.float32)
             fmap[masks[v]] = per_view[v]
@@ -199,7 +235,8 @@ def reconstruct(cfg: DiligentReconstructConfig, root: str | Path, name: str, out
     if pm.depth_min is None:
         lo, hi = depth_range(obj, masks)
         pm = dataclasses.replace(pm, depth_min=lo, depth_max=hi)
-    final_dir = patchmatch_views(images, tmasks, obj.K, cams, pm, rec, overwrite, progress)
+    mvs_from = {**made_from, "features": cfg.feature_settings()}
+    final_dir = patchmatch_views(images, tmasks, obj.K, cams, pm, rec, overwrite, progress, mvs_from)
     timings["patchmatch_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -217,7 +254,7 @@ def reconstruct(cfg: DiligentReconstructConfig, root: str | Path, name: str, out
     timings["fusion_s"] = time.perf_counter() - t0
     write_json_atomic(rec / "reconstruct.json", {"root": str(root), "object": name, "points": len(pts),
                                                   "depth_range_mm": [pm.depth_min, pm.depth_max],
-                                                  "timings": timings, **cfg.to_dict()})
+                                                  "timings": timings, **cfg.to_dict(), "made_from": mvs_from})
     return ply
 
 
@@ -244,11 +281,20 @@ def visible_gt_samples(obj: DiligentObject, mesh, samples: np.ndarray, min_views
     return count >= min_views
 
 
+EVALUATION_OUTPUTS = ("metrics.json", "errors.ply")
+
+
 def evaluate(points_ply: str | Path, root: str | Path, name: str, taus=(1.0,), out_dir: str | Path | None = None,
-             spacing: float | None = None) -> dict:
-    """Metrics (fractions) of a point cloud against the object's ``mesh_Gt.ply`` at each tau (mm)."""
+             spacing: float | None = None, overwrite: bool = False) -> dict:
+    """Metrics (fractions) of a point cloud against the object's ``mesh_Gt.ply`` at each tau (mm);
+    with ``out_dir``, ``metrics.json`` and ``errors.ply`` (an earlier evaluation's are refused unless ``overwrite``)."""
+    from lumimvs.evaluate.against_gt import check_outputs
     from lumimvs.evaluate.geometry import metrics_from_distances, point_distances, sample_mesh_surface, write_error_ply
     from lumimvs.io.ply import read_points_ply
+    from lumimvs.io.provenance import file_sha256
+
+    if out_dir is not None:
+        check_outputs(out_dir, overwrite, EVALUATION_OUTPUTS)
 
     obj = open_object(root, name, check_photos=False)
     mesh = obj.mesh()
@@ -264,6 +310,8 @@ def evaluate(points_ply: str | Path, root: str | Path, name: str, taus=(1.0,), o
     m.update(points=str(points_ply), object=name, root=str(root), gt_visible_samples=int(vis.sum()), gt_spacing_mm=spacing)
     if out_dir is not None:
         out = Path(out_dir)
+        m["made_from"] = {"points": {"path": str(points_ply), "points_sha256": file_sha256(points_ply)},
+                          "object": folder_identity(obj.directory)}
         write_json_atomic(out / "metrics.json", m)
         write_error_ply(out / "errors.ply", xyz, tau=taus[0], distances=d_rec)
     return m

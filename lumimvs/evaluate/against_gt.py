@@ -18,7 +18,8 @@ from scipy.spatial import cKDTree
 from lumimvs.errors import FormatError
 from lumimvs.evaluate.geometry import (_points, evaluate_points, metrics_from_distances, sample_mesh_surface, write_error_ply,
                                        write_histogram)
-from lumimvs.io.files import write_json_atomic
+from lumimvs.io.files import OutputExistsError, check_output_dir, write_json_atomic
+from lumimvs.io.provenance import file_sha256, folder_identity
 from lumimvs.io.ply import read_points_ply
 
 
@@ -74,11 +75,29 @@ def load_ground_truth(capture_dir: str | Path, spacing: float = 0.1) -> tuple[np
     return g.surface, g.visible
 
 
+OUTPUTS = ("metrics.json", "errors.ply", "errors.png")
+
+
+def check_outputs(out_dir: str | Path, overwrite: bool, names: Sequence[str] = OUTPUTS) -> Path:
+    """Refuse, before any work, an ``out_dir`` that cannot be a folder or that holds one of the
+    evaluation's outputs (``names``) unless ``overwrite``."""
+    out = check_output_dir(out_dir)
+    there = [n for n in names if (out / n).exists()]
+    if there and not overwrite:
+        raise OutputExistsError(f"{out}: holds {', '.join(there)} of an earlier evaluation; pass --overwrite to "
+                                "replace them or choose another --out")
+    return out
+
+
 def evaluate_reconstruction(points_ply: str | Path, capture_dir: str | Path, taus: Sequence[float] = (1.0,),
-                            out_dir: str | Path | None = None) -> dict:
+                            out_dir: str | Path | None = None, overwrite: bool = False) -> dict:
     """Metrics (fractions) of a point cloud at each ``tau`` (mm); with ``out_dir``, also
-    ``metrics.json``, ``errors.ply`` (points coloured by error at the first tau) and ``errors.png``.
+    ``metrics.json`` (with ``made_from``: the point cloud's checksum and the ground truth's
+    identity), ``errors.ply`` (points coloured by error at the first tau) and ``errors.png``; an
+    earlier evaluation's files there are refused unless ``overwrite``.
     Accuracy and completeness are exact for taus up to 6 mm (``GroundTruth.distances``)."""
+    if out_dir is not None:
+        check_outputs(out_dir, overwrite)
     xyz = _points(read_points_ply(points_ply)[0], f"{points_ply}")
     g = ground_truth(capture_dir)
     d_rec = g.distances(xyz)
@@ -87,6 +106,8 @@ def evaluate_reconstruction(points_ply: str | Path, capture_dir: str | Path, tau
     m.update(points=str(points_ply), capture=str(capture_dir))
     if out_dir is not None:
         out = Path(out_dir)
+        m["made_from"] = {"points": {"path": str(points_ply), "points_sha256": file_sha256(points_ply)},
+                          "ground_truth": folder_identity(Path(capture_dir) / "gt")}
         write_json_atomic(out / "metrics.json", m)
         write_error_ply(out / "errors.ply", xyz, tau=m["tau"][0], distances=d_rec)
         write_histogram(out / "errors.png", xyz, g.visible, m["tau"], title=Path(points_ply).name, distances=(d_rec, d_gt))

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE
+
 
 def register(cli: click.Group) -> None:
     cli.add_command(reconstruct)
@@ -15,25 +17,25 @@ def register(cli: click.Group) -> None:
 
 @click.command()
 @click.argument("capture", type=click.Path(path_type=Path))
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="Reconstruction folder.")
+@click.option("--out", type=OUT_DIR, required=True, help="Reconstruction folder.")
 @click.option("--method", type=click.Choice(["features", "fullon", "albedo-normal", "oracle"]), default="features", show_default=True)
 @click.option("--model", default=None, help="Model folder (features method).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-@click.option("--window-radius", type=int, default=None, help="PatchMatch window radius (COLMAP default 5).")
-@click.option("--window-step", type=int, default=None, help="PatchMatch window step (lumimvs default 2, COLMAP 1).")
-@click.option("--iterations", type=int, default=None, help="PatchMatch iterations (COLMAP default 5).")
-@click.option("--source-views", type=int, default=None, help="PatchMatch source views per view (lumimvs default 6).")
+@click.option("--window-radius", type=click.IntRange(0, 32), default=None, help="PatchMatch window radius (COLMAP default 5).")
+@click.option("--window-step", type=click.IntRange(1, 16), default=None, help="PatchMatch window step (lumimvs default 2, COLMAP 1).")
+@click.option("--iterations", type=click.IntRange(0, 1000), default=None, help="PatchMatch iterations (COLMAP default 5).")
+@click.option("--source-views", type=click.IntRange(1, 359), default=None, help="PatchMatch source views per view (lumimvs default 6).")
 @click.option("--top-k-views", type=click.IntRange(min=1), default=None,
               help="Mean of the k best per-source costs (lumimvs default 3; the brushed torus prefers all of them, "
                    "the other scenes 3: docs/results.md).")
 @click.option("--view-selection", type=click.Choice(["hypothesis", "pixel"]), default=None,
               help="Whose k best sources count: each hypothesis' own (default) or the pixel's current hypothesis'.")
-@click.option("--cost-truncation", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--cost-truncation", type=POSITIVE, default=None,
               help="Clamp each source's cost at this before the mean (default: no clamp).")
-@click.option("--mean-sigma", type=float, default=None,
+@click.option("--mean-sigma", type=NON_NEGATIVE, default=None,
               help="Window-mean term of the cost, relative to the image RMS; 0: NCC only (COLMAP). "
                    "Default: 0.5 for learned features, 0 for photos.")
-@click.option("--geom-iterations", type=click.IntRange(min=0), default=None,
+@click.option("--geom-iterations", type=click.IntRange(0, 1000), default=None,
               help="Iterations of the geometric pass (default: --iterations, as COLMAP); 2 takes 0.4 x the time "
                    "for ~0.5 points of completeness (docs/results.md).")
 @click.option("--no-geom", is_flag=True, help="Skip the geometric-consistency pass.")
@@ -62,16 +64,17 @@ def reconstruct(capture, out, method, model, device, window_radius, window_step,
 @click.command()
 @click.argument("points", type=click.Path(path_type=Path))
 @click.option("--gt", "capture", type=click.Path(path_type=Path), required=True, help="Simulated capture with gt/.")
-@click.option("--tau", "taus", type=float, multiple=True, help="Distance threshold(s), mm (default 1; repeatable).")
-@click.option("--out", type=click.Path(path_type=Path), default=None, help="Folder for metrics.json, errors.ply, errors.png "
+@click.option("--tau", "taus", type=POSITIVE, multiple=True, help="Distance threshold(s), mm (default 1; repeatable).")
+@click.option("--out", type=OUT_DIR, default=None, help="Folder for metrics.json, errors.ply, errors.png "
               "(default: next to POINTS).")
+@click.option("--overwrite", is_flag=True, help="Replace an earlier evaluation's metrics.json, errors.ply, errors.png.")
 @click.option("--json", "as_json", is_flag=True, help="End with one JSON line (first tau).")
-def evaluate(points, capture, taus, out, as_json):
+def evaluate(points, capture, taus, out, overwrite, as_json):
     """Accuracy / completeness / F-score of a point cloud against a simulated capture's ground truth."""
     from lumimvs.evaluate.against_gt import evaluate_reconstruction
 
     taus = list(taus) or [1.0]
-    m = evaluate_reconstruction(points, capture, taus, out_dir=out or points.parent)
+    m = evaluate_reconstruction(points, capture, taus, out_dir=out or points.parent, overwrite=overwrite)
     for i, t in enumerate(taus):
         click.echo(f"tau {t:g} mm: accuracy {100 * m['accuracy'][i]:.1f} %  completeness {100 * m['completeness'][i]:.1f} %  "
                    f"F {100 * m['fscore'][i]:.1f} %  ({m['n_points']} points)")

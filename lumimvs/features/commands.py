@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import click
+
+from lumimvs.cli_types import BATCH, OUT_DIR, PCA
 
 
 def register(cli: click.Group) -> None:
@@ -13,17 +16,25 @@ def register(cli: click.Group) -> None:
 
 @click.command()
 @click.argument("capture", type=click.Path(path_type=Path))
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="Reconstruction folder (features/ goes inside).")
+@click.option("--out", type=OUT_DIR, required=True, help="Reconstruction folder (features/ goes inside).")
 @click.option("--method", type=click.Choice(["features", "fullon", "albedo-normal", "oracle"]), default="features", show_default=True)
 @click.option("--model", default=None, help="Model folder (features method).")
-@click.option("--pca", "pca_components", type=int, default=4, show_default=True, help="PCA channels kept.")
-@click.option("--batch", type=int, default=16384, show_default=True, help="Pixels per network pass.")
+@click.option("--pca", "pca_components", type=PCA, default=4, show_default=True, help="PCA channels kept.")
+@click.option("--batch", type=BATCH, default=16384, show_default=True, help="Pixels per network pass.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-@click.option("--overwrite", is_flag=True, help="Recompute even if the feature maps exist.")
-def features(capture, out, method, model, pca_components, batch, device, overwrite):
+@click.option("--mask-saturated", is_flag=True, help="Leave saturated pixels (a PNG photo at its maximum) out of the "
+              "object masks (default: keep them; they are counted in features/config.json either way).")
+@click.option("--overwrite", is_flag=True, help="Recompute even if the feature maps exist (a rerun refuses maps made "
+              "from another capture, model or settings without it).")
+def features(capture, out, method, model, pca_components, batch, device, mask_saturated, overwrite):
     """Turn a capture into per-view feature maps (learned transform + PCA, or a baseline image)."""
     from lumimvs.features.transform import FeatureConfig, run
 
-    path = run(FeatureConfig(method=method, model=model, pca_components=pca_components, batch=batch, device=device),
-               capture, out, overwrite=overwrite)
+    path = run(FeatureConfig(method=method, model=model, pca_components=pca_components, batch=batch, device=device,
+                             mask_saturated=mask_saturated), capture, out, overwrite=overwrite)
+    sat = json.loads((path / "config.json").read_text()).get("saturated_pixels", {})
+    if sat.get("total"):
+        click.echo(f"note: {sat['total']} saturated object pixels "
+                   f"({'left out of the masks' if sat.get('masked_out') else 'kept; --mask-saturated leaves them out'})",
+                   err=True)
     click.echo(f"wrote {path}")

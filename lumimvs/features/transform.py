@@ -32,9 +32,10 @@ import torch
 from tqdm import tqdm
 
 from lumimvs.capture.format import Capture, load_capture
-from lumimvs.errors import LumimvsError
+from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.features.pca import PCA, fit_pca
-from lumimvs.io.files import atomic_path, check_same_settings, write_json_atomic
+from lumimvs.io.files import atomic_path, check_output_dir, write_json_atomic
+from lumimvs.io.provenance import capture_identity, check_rerun
 from lumimvs.io.images import write_png
 
 METHODS = ("features", "fullon", "albedo-normal", "oracle")
@@ -59,9 +60,73 @@ class FeatureConfig:
     """Multiply the rebuilt measurements by N(1, sigma) (the paper's robustness study)."""
     seed: int = 0
     """Seed of ``measurement_noise`` and of the PCA subsample."""
+    mask_saturated: bool = False
+    """Take saturated pixels (a PNG photo at its maximum value) out of the object masks. Off by
+    default: a clipped value is still the camera's best reading of a highlight, and removing the
+    pixels punches holes at every highlight (the virtual lightstage's own 16-bit captures clip a few
+    pixels per view there). Either way they are counted per view in ``config.json``."""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    def validate(self) -> None:
+        """``LumimvsError`` naming the field for a value the command line would refuse too."""
+        from lumimvs.cli_types import BATCH, NON_NEGATIVE, PCA as PCA_RANGE, check_number
+
+        if self.method not in METHODS:
+            raise LumimvsError(f"unknown method {self.method!r}; use one of {', '.join(METHODS)}")
+        check_number("FeatureConfig", "pca_components", self.pca_components, PCA_RANGE)
+        check_number("FeatureConfig", "batch", self.batch, BATCH)
+        check_number("FeatureConfig", "measurement_noise", self.measurement_noise, NON_NEGATIVE)
+
+
+class ScreenedCapture(Capture):
+    """A capture whose photos are screened as they are read.
+
+    NaN, inf or negative values (float TIFF) are refused naming the file: they are no radiance, and
+    one of them turns every feature it reaches into garbage. Saturated pixels (an integer photo at
+    its maximum value in any channel) are collected per view in ``saturated``: ``run`` counts them
+    and, with ``FeatureConfig.mask_saturated``, takes them out of the view's object mask (the
+    surface there is then matched from the other views, whose highlights lie elsewhere).
+    """
+
+    saturated: dict
+
+    @classmethod
+    def of(cls, capture: Capture) -> "ScreenedCapture":
+        out = cls(**{f.name: getattr(capture, f.name) for f in dataclasses.fields(capture)})
+        out.saturated = {}
+        return out
+
+    def photo(self, v: int, name: str) -> np.ndarray:
+        x = super().photo(v, name)
+        if self.image.file_type == "tiff":
+            bad = int(np.count_nonzero(~np.isfinite(x)))
+            if bad:
+                raise FormatError(self.photo_path(v, name), None, f"{bad} NaN/inf values (lumimvs capture check "
+                                  "lists every bad photo)")
+            neg = int(np.count_nonzero(x < 0))
+            if neg:
+                raise FormatError(self.photo_path(v, name), None, f"{neg} negative values (lumimvs capture check "
+                                  "lists every bad photo)")
+        else:  # the maximum pixel value decodes to exactly 1 (linear and sRGB), times the photo's scale
+            sat = np.any(x >= np.float32(self.photo_scale[name]), axis=-1)
+            self.saturated[v] = sat if v not in self.saturated else self.saturated[v] | sat
+        return x
+
+    def take_saturated(self, v: int, mask: np.ndarray, remove: bool) -> tuple[np.ndarray, int]:
+        """The saturated object pixels of view ``v`` read so far: ``mask`` without them if ``remove``
+        (else ``mask``), and their count."""
+        sat = self.saturated.pop(v, None)
+        if sat is None:
+            return mask, 0
+        removed = int(np.count_nonzero(mask & sat))
+        if not remove:
+            return mask, removed
+        if removed and removed == int(np.count_nonzero(mask)):
+            raise LumimvsError(f"{self.view_dir(v)}: every object pixel is saturated in some photo; retake the "
+                               "view with a shorter exposure")
+        return mask & ~sat, removed
 
 
 def resolve_device(name: str) -> torch.device:
@@ -150,27 +215,30 @@ def _photographed_model_check(capture, model) -> str | None:
 
 def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
         progress: bool = True) -> Path:
-    """Write ``OUT/features/NN.npy`` for every view of the capture; returns ``OUT/features``."""
-    if cfg.method not in METHODS:
-        raise LumimvsError(f"unknown method {cfg.method!r}; use one of {', '.join(METHODS)}")
-    capture = load_capture(capture_dir)
-    out = Path(out_dir)
+    """Write ``OUT/features/NN.npy`` for every view of the capture; returns ``OUT/features``.
+
+    ``config.json`` (written last) records what the maps were made from (``made_from``: the
+    capture's identity and the model weights, ``lumimvs.io.provenance``) and the settings; a rerun
+    returns the maps only if both are the same, and refuses otherwise unless ``overwrite``."""
+    cfg.validate()
+    out = check_output_dir(out_dir)
+    capture = ScreenedCapture.of(load_capture(capture_dir))
     fdir, mdir = out / "features", out / "masks"
     done = fdir / "config.json"
     model_sha = _photographed_model_check(capture, cfg.model) if cfg.method == "features" else None
+    made_from = {"capture": capture_identity(capture), "model_sha256": model_sha}
     if done.exists() and not overwrite:  # finished earlier (config.json is written last)
         same_model = lambda d: {**d, "model": d.get("model") or "default"}  # noqa: E731 (None is the shipped model)
         old = json.loads(done.read_text())
-        check_same_settings(done, same_model(old.get("config", {})), same_model(cfg.to_dict()), ("device", "batch"))
-        if old.get("model_sha256", model_sha) != model_sha:
-            raise LumimvsError(f"{done}: made with the model weights {old['model_sha256'][:12]}, not with those of "
-                               f"{cfg.model or 'default'} ({model_sha[:12]}); pass --overwrite to redo it "
-                               "or choose another output folder")
+        old_from = old.get("made_from")
+        if old_from is None and old.get("model_sha256", model_sha) != model_sha:  # an older record with weights
+            old_from = {**made_from, "model_sha256": old["model_sha256"]}
+        check_rerun(done, old_from, made_from, same_model(old.get("config", {})), same_model(cfg.to_dict()),
+                    ("device", "batch"), later={"mask_saturated": False}, legacy_path=(old.get("capture"), str(capture.root)))
         return fdir
-    fdir.mkdir(parents=True, exist_ok=True)
-    mdir.mkdir(parents=True, exist_ok=True)
     V = capture.num_views
     masks = [view_mask(capture, v) for v in range(V)]
+    saturated = [0] * V
     rng = np.random.default_rng(cfg.seed)
     per_view: list[np.ndarray] = []
     pca: PCA | None = None
@@ -181,15 +249,20 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
         net = load_model(cfg.model, rig=capture.rig).to(device).eval()
         if not capture.has_set("model"):
             raise LumimvsError(f"{capture.root}: no 'model' pattern set to rebuild measurements from")
+        dim = capture.image.channels * net.config.out_dim()
+        if cfg.pca_components > dim:
+            raise LumimvsError(f"--pca {cfg.pca_components}: the features have {dim} channels "
+                               f"({capture.image.channels} x {net.config.out_dim()}); keep at most {dim}")
         for v in tqdm(range(V), desc="features", unit="view", disable=not progress):
-            meas = capture.measurements(v, "model")[masks[v]]           # (N, C, m)
+            meas = capture.measurements(v, "model")
+            masks[v], saturated[v] = capture.take_saturated(v, masks[v], cfg.mask_saturated)
+            meas = meas[masks[v]]                                       # (N, C, m)
             if cfg.measurement_noise > 0:
                 meas = meas * rng.normal(1.0, cfg.measurement_noise, size=meas.shape).astype(np.float32)
             theta = capture.theta(v)
             per_view.append(transform_measurements(net, meas, np.array([np.cos(theta), np.sin(theta)]), cfg.batch, device))
         pca = fit_pca(np.concatenate(per_view), cfg.pca_components, seed=cfg.seed)
         per_view = [pca.transform(f) for f in per_view]
-        pca.save(fdir / "pca.json")
     else:
         from lumimvs.baselines.albedo_normal import albedo_normal_image
         from lumimvs.baselines.fullon import fullon_image
@@ -198,11 +271,16 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
         image = {"fullon": lambda v: fullon_image(capture, v), "oracle": lambda v: oracle_image(capture, v),
                  "albedo-normal": lambda v: albedo_normal_image(capture, v, masks[v])}[cfg.method]
         for v in tqdm(range(V), desc=cfg.method, unit="view", disable=not progress):
-            per_view.append(image(v)[masks[v]])
+            img = image(v)
+            masks[v], saturated[v] = capture.take_saturated(v, masks[v], cfg.mask_saturated)
+            per_view.append(img[masks[v]])
         if per_view[0].shape[1] > cfg.pca_components:
             pca = fit_pca(np.concatenate(per_view), cfg.pca_components, seed=cfg.seed)
             per_view = [pca.transform(f) for f in per_view]
-            pca.save(fdir / "pca.json")
+    fdir.mkdir(parents=True, exist_ok=True)  # nothing is written before every photo has been read
+    mdir.mkdir(parents=True, exist_ok=True)
+    if pca is not None:
+        pca.save(fdir / "pca.json")
     allf = np.concatenate(per_view)
     lo, hi = np.percentile(allf, 1, axis=0), np.percentile(allf, 99, axis=0)
     H, W = masks[0].shape
@@ -214,7 +292,9 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
         _preview(fdir / f"{v:02d}.png", fmap, masks[v], lo, hi)
         write_png(mdir / f"{v:02d}.png", masks[v].astype(np.uint8) * 255)
     doc = {"method": cfg.method, "config": cfg.to_dict(), "capture": str(capture.root), "views": V,
-           "channels": int(allf.shape[1]), "pixels": int(len(allf))}
+           "channels": int(allf.shape[1]), "pixels": int(len(allf)), "made_from": made_from,
+           "saturated_pixels": {"total": int(sum(saturated)), "per_view": saturated,
+                                "masked_out": cfg.mask_saturated}}
     if model_sha is not None:
         doc["model_sha256"] = model_sha
     if pca is not None:

@@ -82,16 +82,50 @@ def read_json_document(path: str | Path, fmt: str, version: int, missing_hint: s
     return doc
 
 
-def check_same_settings(path: str | Path, old: dict, new: dict, ignore: tuple[str, ...] = (),
-                        later: dict | None = None) -> None:
-    """Refuse to resume work that ``path`` records as done with other settings: ``old`` (as read
-    from JSON) against ``new`` (compared through JSON, so tuples equal lists); keys in ``ignore``
-    do not change the results. ``later``: settings added after such files were first written,
-    with the value that a file without them was made with."""
+def settings_changes(old: dict, new: dict, ignore: tuple[str, ...] = (), later: dict | None = None) -> list[str]:
+    """``"key: old -> new"`` for every setting that differs: ``old`` (as read from JSON) against
+    ``new`` (compared through JSON, so tuples equal lists); keys in ``ignore`` do not change the
+    results; ``later``: settings added after such files were first written, with the value that a
+    file without them was made with."""
     old = {**(later or {}), **old}
     new = json.loads(json.dumps(new))
     diff = sorted(k for k in set(old) | set(new) if k not in ignore and old.get(k) != new.get(k))
-    if diff:
-        changes = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff)
-        raise LumimvsError(f"{path}: made with other settings ({changes}); pass --overwrite to redo it "
+    return [f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff]
+
+
+def check_same_settings(path: str | Path, old: dict, new: dict, ignore: tuple[str, ...] = (),
+                        later: dict | None = None) -> None:
+    """Refuse to resume work that ``path`` records as done with other settings (``settings_changes``)."""
+    changes = settings_changes(old, new, ignore, later)
+    if changes:
+        raise LumimvsError(f"{path}: made with other settings ({', '.join(changes)}); pass --overwrite to redo it "
                            "or choose another output folder")
+
+
+def check_output_dir(path: str | Path, option: str = "--out") -> Path:
+    """Refuse an output folder that cannot be one, before anything is computed: an existing file,
+    a path through a file, or a place this process may not write. Returns ``path`` as a Path."""
+    return _check_output(Path(path), option, folder=True)
+
+
+def check_output_file(path: str | Path, option: str = "--out") -> Path:
+    """``check_output_dir`` for an output file: refused if it is an existing folder, if a folder
+    on its path is a file, or if it cannot be written."""
+    return _check_output(Path(path), option, folder=False)
+
+
+def _check_output(path: Path, option: str, folder: bool) -> Path:
+    if folder and path.exists() and not path.is_dir():
+        raise LumimvsError(f"{option} {path}: is an existing file, not a folder")
+    if not folder and path.is_dir():
+        raise LumimvsError(f"{option} {path}: is an existing folder, not a file")
+    # the nearest existing ancestor must be a folder we may write in (everything below it is created)
+    probe = path if (folder and path.is_dir()) else path.parent
+    while not probe.exists() and not probe.is_symlink():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise LumimvsError(f"{option} {path}: {probe} is a file, not a folder")
+    target = path if path.exists() else probe
+    if not os.access(target, os.W_OK | (os.X_OK if target.is_dir() else 0)):
+        raise LumimvsError(f"{option} {path}: {target} is not writable")
+    return path

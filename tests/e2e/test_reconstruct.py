@@ -53,7 +53,7 @@ def test_fullon_reconstruction_of_a_textured_object(textured_capture, tmp_path, 
         run(cfg, textured_capture, tmp_path / "rec", progress=False)
     assert ply.read_bytes() == before
     capsys.readouterr()
-    assert main(["evaluate", str(ply), "--gt", str(textured_capture), "--tau", "2.5", "--json"]) == 0
+    assert main(["evaluate", str(ply), "--gt", str(textured_capture), "--tau", "2.5", "--json", "--overwrite"]) == 0
     last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(last) >= {"accuracy", "completeness", "fscore", "tau", "n_points"}
     assert last["accuracy"] == pytest.approx(m["accuracy"][0])

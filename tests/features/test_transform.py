@@ -125,5 +125,5 @@ def test_a_capture_or_features_of_other_model_weights_are_refused(model_capture,
     # photos re-taken with the new weights: the old features are then the stale part
     doc["pattern_sets"][0]["meta"]["weights_sha256"] = load_model(model).card["weights_sha256"]
     (cap / "capture.json").write_text(json.dumps(doc))
-    with pytest.raises(LumimvsError, match="made with the model weights"):
+    with pytest.raises(LumimvsError, match="made from other inputs.*the model weights"):
         run(FeatureConfig(model=str(model), pca_components=4), cap, tmp_path / "rec", progress=False)
