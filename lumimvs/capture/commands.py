@@ -33,11 +33,20 @@ def register(cli: click.Group) -> None:
 @click.option("--supersample-all", is_flag=True,
               help="Supersample every object pixel, not only the edges (a pixel integrates its area; slower).")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--renderer", type=click.Choice(["lumimvs", "mitsuba"]), default="lumimvs", show_default=True,
+              help="Who renders the photos: our simulator, or Mitsuba 3 (an independent path tracer; "
+              "pip install 'lumimvs[mitsuba]'). The ground truth is ours either way.")
+@click.option("--spp", type=click.IntRange(min=1), default=64, show_default=True, help="Mitsuba: samples per pixel.")
+@click.option("--max-depth", type=click.IntRange(min=2), default=8, show_default=True,
+              help="Mitsuba: longest light path (2: direct light only).")
+@click.option("--quick", is_flag=True, help="A small capture for fast checks: 4 views, 16 spp with Mitsuba, and "
+              "1/32 scale with our renderer (1/8 with Mitsuba, whose pixels must stay square).")
 @click.option("--out", type=OUT_DIR, default=None, help="Capture folder to write.")
 @click.option("--overwrite", is_flag=True, help="Re-render every view (default: skip finished views).")
 @click.option("--list-scenes", is_flag=True, help="List the built-in scenes and exit.")
 def simulate(scene, rig_spec, model, patterns, pattern_file, views, scale, file_type, bit_depth, no_noise, no_shadows,
-             exact_shadows, supersample, supersample_all, seed, out, overwrite, list_scenes):
+             exact_shadows, supersample, supersample_all, seed, renderer, spp, max_depth, quick, out, overwrite,
+             list_scenes):
     """Photograph a scene in the virtual lightstage: a capture folder plus ground truth."""
     from lumimvs.capture.scenes import BUILTIN_SCENES, DEFAULT_SCENE
     from lumimvs.capture.simulate import SimulateConfig, run
@@ -49,11 +58,18 @@ def simulate(scene, rig_spec, model, patterns, pattern_file, views, scale, file_
         return
     if out is None:
         raise LumimvsError("--out is required")
+    if quick:  # options given on the command line win
+        given = click.get_current_context().get_parameter_source
+        views = views if given("views").name == "COMMANDLINE" else 4
+        if given("scale").name != "COMMANDLINE":
+            scale = 0.125 if renderer == "mitsuba" else 1 / 32
+        if given("spp").name != "COMMANDLINE":
+            spp = 16
     sets = tuple(patterns.split(",")) if patterns else (("model", "fullon", "faces") if model else ("fullon", "faces"))
     cfg = SimulateConfig(scene=scene or DEFAULT_SCENE, rig=rig_spec, scale=scale, views=views, patterns=sets, model=model,
                          pattern_file=pattern_file, file_type=file_type, bit_depth=int(bit_depth), noise=not no_noise,
                          shadows=not no_shadows, shadow_cell_mm=0.0 if exact_shadows else 80.0, supersample=supersample,
-                         supersample_all=supersample_all, seed=seed)
+                         supersample_all=supersample_all, seed=seed, renderer=renderer, spp=spp, max_depth=max_depth)
     path = run(cfg, out, overwrite=overwrite)
     click.echo(f"wrote {path}")
 

@@ -81,6 +81,13 @@ class SimulateConfig:
     """Surface samples rendered at once (memory: chunk x 2 x LEDs x 4 bytes, 50 MB on the paper rig).
     Does not change the photos. One view of the demo capture on one thread: 4.6 s at 256, 4.9 s at
     128, 5.2 s at 512, 6.0 s at 1024 (the buffer no longer fits the caches the pattern product reads)."""
+    renderer: str = "lumimvs"
+    """Who renders the photos: ``lumimvs`` (this module) or ``mitsuba`` (Mitsuba 3, an independent path
+    tracer, ``lumimvs/capture/mitsuba_render.py``); the ground truth is ours either way."""
+    spp: int = 64
+    """``mitsuba`` only: samples per pixel."""
+    max_depth: int = 8
+    """``mitsuba`` only: longest path (2: direct light only; more: interreflections)."""
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -228,12 +235,18 @@ def _ray_grid(rig: Rig, pixels: np.ndarray, theta: float) -> tuple[np.ndarray, n
 
 
 #: Settings added after captures were first written: a capture that does not record one had its default.
-_LATER_FIELDS = {"supersample_all": False}
+_LATER_FIELDS = {"supersample_all": False, "renderer": "lumimvs", "spp": 64, "max_depth": 8}
 
 
 def render_view(scene: Scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg: SimulateConfig,
                 pixel_stride: int = 1) -> ViewRender:
     """Render all photos of one view (every ``pixel_stride``-th pixel, for exposure probes)."""
+    if cfg.renderer != "lumimvs":
+        if cfg.renderer != "mitsuba":
+            raise LumimvsError(f"unknown renderer {cfg.renderer!r} (lumimvs, mitsuba)")
+        from lumimvs.capture.mitsuba_render import render_view as mitsuba_view
+
+        return mitsuba_view(scene, rig, theta, W_photos, cfg, pixel_stride)
     H, Wd = rig.camera.height, rig.camera.width
     vv, uu = np.mgrid[0:H:pixel_stride, 0:Wd:pixel_stride]
     pix = np.stack([uu.ravel(), vv.ravel()], 1).astype(np.float64)
