@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import hashlib
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -438,9 +439,12 @@ def save_model(net: FeatureNet, directory: str | Path, card: dict[str, Any] | No
     if clash:
         raise ValueError(f"card entries would replace reserved keys: {clash}")
     state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+    payload = io.BytesIO()  # a file object: the archive's inner folder is not named after the temporary file,
+    torch.save(state, payload)  # so the same weights are the same bytes (and checksum) wherever they are saved
+    data = payload.getvalue()
     with atomic_path(pt_path) as tmp:
-        torch.save(state, tmp)
-        digest = _sha256(tmp)
+        tmp.write_bytes(data)
+    digest = hashlib.sha256(data).hexdigest()
     doc.update(card)
     doc["weights_sha256"] = digest
     return write_text_atomic(json_path, json.dumps(doc, indent=2, default=_jsonable) + "\n")
@@ -485,7 +489,7 @@ def load_model(directory: str | Path | None, rig=None) -> FeatureNet:
             ``rig_fingerprint`` or its LED count from the configuration's ``n_leds``.
 
     Raises:
-        LumimvsError naming the file: missing, not valid, truncated, checksum mismatch, weights
+        LumimvsError naming the file: missing, not valid, truncated, no or another checksum, weights
         that do not fit the configuration, or a rig mismatch.
     """
     directory = resolve_model_dir(directory)
@@ -510,7 +514,10 @@ def load_model(directory: str | Path | None, rig=None) -> FeatureNet:
     if not pt_path.is_file():
         raise FormatError(pt_path, None, "no such file")
     want_sha = card.get("weights_sha256")
-    if want_sha is not None and _sha256(pt_path) != want_sha:
+    if not isinstance(want_sha, str):  # without it a swapped model.pt would run unnoticed
+        raise FormatError(json_path, "weights_sha256", f"missing or not a string (the checksum of {WEIGHTS_FILE} that "
+                          "loading checks); a model written by lumimvs always has one")
+    if _sha256(pt_path) != want_sha:
         raise FormatError(pt_path, None, f"contents do not match the checksum in {CARD_FILE} (truncated or replaced?)")
     try:
         state = torch.load(pt_path, map_location="cpu", weights_only=True)

@@ -227,12 +227,6 @@ def test_truncated_weights_are_refused(trained):
     pt.write_bytes(pt.read_bytes()[:-100])
     with pytest.raises(LumimvsError, match="model.pt"):
         load_model(d)
-    # also without the checksum: torch.load itself fails, reported as the file's problem
-    card = json.loads((d / "model.json").read_text())
-    del card["weights_sha256"]
-    (d / "model.json").write_text(json.dumps(card))
-    with pytest.raises(LumimvsError, match="model.pt"):
-        load_model(d)
     pt.write_bytes(b"garbage")
     with pytest.raises(LumimvsError, match="model.pt"):
         load_model(d)
@@ -246,10 +240,48 @@ def test_weights_of_another_shape_are_refused(trained, tmp_path):
     card = json.loads((d / "model.json").read_text())
     with pytest.raises(LumimvsError, match="checksum"):
         load_model(d)
-    del card["weights_sha256"]  # without the checksum the shapes still give it away
+    card["weights_sha256"] = load_model(other).card["weights_sha256"]  # a card edited to match: the shapes tell
     (d / "model.json").write_text(json.dumps(card))
     with pytest.raises(LumimvsError, match="model.pt.*configuration"):
         load_model(d)
+
+
+def test_a_card_without_its_checksum_is_refused(trained, tmp_path):
+    """Without ``weights_sha256`` a swapped model.pt of the same shapes would load as if it were the model."""
+    net, d = trained
+    swapped = tmp_path / "swapped"
+    torch.manual_seed(5)
+    save_model(small_net(), swapped, {})                      # same architecture, other weights
+    (d / "model.pt").write_bytes((swapped / "model.pt").read_bytes())
+    card = json.loads((d / "model.json").read_text())
+    del card["weights_sha256"]
+    (d / "model.json").write_text(json.dumps(card))
+    with pytest.raises(LumimvsError, match=r"model.json: field 'weights_sha256': missing"):
+        load_model(d)
+    card["weights_sha256"] = None
+    (d / "model.json").write_text(json.dumps(card))
+    with pytest.raises(LumimvsError, match="weights_sha256"):
+        load_model(d)
+
+
+def test_the_same_weights_are_the_same_bytes(trained, tmp_path):
+    """torch.save to a path names the archive's inner folder after the (random) temporary file: the
+    checksum must depend on the weights only."""
+    net, d = trained
+    save_model(net, tmp_path / "a", {})
+    save_model(net, tmp_path / "b" / "elsewhere", {})
+    a, b = (tmp_path / "a" / "model.pt").read_bytes(), (tmp_path / "b" / "elsewhere" / "model.pt").read_bytes()
+    assert a == b == (d / "model.pt").read_bytes()
+    assert read_model_card(tmp_path / "a")["weights_sha256"] == read_model_card(d)["weights_sha256"]
+    assert torch.equal(load_model(tmp_path / "a")(*batch(3)), load_model(d)(*batch(3)))
+
+
+def test_the_shipped_model_has_its_checksum():
+    from lumimvs.model.network import DEFAULT_MODEL_DIR, _sha256
+
+    card = read_model_card(DEFAULT_MODEL_DIR)
+    assert card["weights_sha256"] == _sha256(DEFAULT_MODEL_DIR / "model.pt")
+    load_model("default")
 
 
 def test_missing_files(trained):
