@@ -33,6 +33,7 @@ from torch import nn
 from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.io.files import atomic_path, check_writable, read_json_document, write_text_atomic
 from lumimvs.model.patterns import PatternLayer, multiplicative_noise
+from lumimvs.model.sensor_noise import SensorNoiseConfig
 
 MODEL_FORMAT = "lumimvs.model"
 MODEL_VERSION = 1
@@ -103,9 +104,21 @@ class NetworkConfig:
     """Which branches the model has: ``"both"`` (two branches + combine), ``"sensitive"`` or
     ``"insensitive"`` (a single branch, for the ablation of the paper's Table 1)."""
 
+    sensor_noise: SensorNoiseConfig | None = None
+    """Training noise of the pattern layers: ``None`` (default) multiplies the measurements by
+    ``N(1, noise_sigma)``; a ``SensorNoiseConfig`` (or a dict of its fields) rebuilds them from
+    noisy positive and negative photos instead (``lumimvs.model.sensor_noise``). Pattern mode only;
+    left out of ``to_dict`` when ``None``, so older cards and run configurations read the same."""
+
     def __post_init__(self):
         for name in ("sensitive_widths", "insensitive_pre_widths", "insensitive_post_widths"):
             setattr(self, name, tuple(getattr(self, name)))  # lists from JSON
+        if self.sensor_noise is not None and not isinstance(self.sensor_noise, SensorNoiseConfig):
+            try:
+                self.sensor_noise = SensorNoiseConfig.from_dict(self.sensor_noise)
+            except FormatError as e:
+                raise FormatError("<network config>", f"sensor_noise.{e.field}" if e.field else "sensor_noise",
+                                  e.problem) from None
         self.validate()
 
     def validate(self) -> None:
@@ -145,6 +158,8 @@ class NetworkConfig:
                 isinstance(self.input_scale, (int, float)) and not isinstance(self.input_scale, bool)
                 and np.isfinite(self.input_scale) and self.input_scale > 0):
             bad("input_scale", f"must be a positive number or null, got {self.input_scale!r}")
+        if self.sensor_noise is not None and self.raw_mode:
+            bad("sensor_noise", "needs a pattern-mode network (raw inputs have no pos/neg photos)")
 
     @property
     def has_sensitive(self) -> bool:
@@ -181,6 +196,8 @@ class NetworkConfig:
         for k, v in d.items():
             if isinstance(v, tuple):
                 d[k] = list(v)
+        if d["sensor_noise"] is None:
+            del d["sensor_noise"]
         return d
 
     @classmethod
@@ -247,11 +264,11 @@ class FeatureNet(nn.Module):
         in_i = c.raw_inputs if c.raw_mode else c.m_insensitive
         if c.has_sensitive:
             if not c.raw_mode:
-                self.sensitive_patterns = PatternLayer(c.n_leds, c.m_sensitive, c.noise_sigma, generator)
+                self.sensitive_patterns = PatternLayer(c.n_leds, c.m_sensitive, c.noise_sigma, generator, c.sensor_noise)
             self.sensitive_mlp = _mlp(in_s + c.view_dim, c.sensitive_widths, c.d_sensitive, c.leaky_slope)
         if c.has_insensitive:
             if not c.raw_mode:
-                self.insensitive_patterns = PatternLayer(c.n_leds, c.m_insensitive, c.noise_sigma, generator)
+                self.insensitive_patterns = PatternLayer(c.n_leds, c.m_insensitive, c.noise_sigma, generator, c.sensor_noise)
             self.insensitive_pre = _mlp(in_i, c.insensitive_pre_widths, None, c.leaky_slope)
             pre_dim = c.insensitive_pre_widths[-1] if c.insensitive_pre_widths else in_i
             self.insensitive_post = _mlp(pre_dim + c.view_dim, c.insensitive_post_widths, c.d_insensitive, c.leaky_slope)

@@ -69,10 +69,13 @@ class PatternLayer(nn.Module):
             training mode only (``model.train()``); evaluation mode is noise-free.
         generator: optional ``torch.Generator`` for the noise (reproducible training, exact resume).
             Not part of the state dict; the trainer saves and restores its state.
+        sensor_noise: optional ``lumimvs.model.sensor_noise.SensorNoiseConfig``: in training mode the
+            measurements are rebuilt from noisy positive and negative photos instead (the
+            multiplicative noise is then not applied).
     """
 
     def __init__(self, n_leds: int, n_patterns: int, noise_sigma: float = 0.01,
-                 generator: torch.Generator | None = None):
+                 generator: torch.Generator | None = None, sensor_noise=None):
         super().__init__()
         if n_leds < 1 or n_patterns < 1:
             raise ValueError(f"need n_leds >= 1 and n_patterns >= 1, got {n_leds}, {n_patterns}")
@@ -82,6 +85,7 @@ class PatternLayer(nn.Module):
         self.n_patterns = int(n_patterns)
         self.noise_sigma = float(noise_sigma)
         self.generator = generator
+        self.sensor_noise = sensor_noise
         # Stored already unit-norm: with Adam (steps ~lr per entry) the learning speed depends on
         # the entries' size, and unit rows (entries ~ 1/sqrt(L)) keep that independent of the
         # parameterisation. The forward pass renormalises anyway.
@@ -93,16 +97,21 @@ class PatternLayer(nn.Module):
         return self.weight / self.weight.norm(dim=1, keepdim=True).clamp_min(_NORM_EPS)
 
     def forward(self, lumitexels: torch.Tensor) -> torch.Tensor:
-        """``(..., L)`` -> ``(..., m)`` = ``lumitexels @ normalized_weight().T`` (times noise when training)."""
+        """``(..., L)`` -> ``(..., m)`` = ``lumitexels @ normalized_weight().T`` (with noise when training)."""
         if lumitexels.shape[-1] != self.n_leds:
             raise ValueError(f"expected lumitexels with {self.n_leds} LEDs in the last axis, got shape {tuple(lumitexels.shape)}")
+        if self.training and self.sensor_noise is not None:
+            from lumimvs.model.sensor_noise import noisy_measurements
+
+            return noisy_measurements(lumitexels, self.normalized_weight(), self.sensor_noise, self.generator)
         meas = lumitexels @ self.normalized_weight().T
         if self.training:
             meas = multiplicative_noise(meas, self.noise_sigma, self.generator)
         return meas
 
     def extra_repr(self) -> str:
-        return f"n_leds={self.n_leds}, n_patterns={self.n_patterns}, noise_sigma={self.noise_sigma}"
+        noise = f"sensor_noise={self.sensor_noise}" if self.sensor_noise is not None else f"noise_sigma={self.noise_sigma}"
+        return f"n_leds={self.n_leds}, n_patterns={self.n_patterns}, {noise}"
 
 
 # --------------------------------------------------------------------------- split and rebuild

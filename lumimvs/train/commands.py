@@ -39,6 +39,59 @@ def _load(model_dir: Path, rig_spec: str | None):
     return load_model(model_dir, rig=rig), rig
 
 
+_NOISE_FIELDS = (("full_well", "--full-well"), ("read_noise", "--read-noise"), ("headroom", "--headroom"),
+                 ("relative_sigma", "--relative-noise"), ("gain_sigma", "--gain-noise"),
+                 ("outlier_share", "--outlier-share"), ("outlier_kind", "--outlier-kind"),
+                 ("outlier_scale", "--outlier-scale"))
+
+
+def _noise_options(f):
+    """The physical-noise options shared by ``train`` and ``evaluate-model``."""
+    opts = [
+        click.option("--noise", "noise_kind", type=click.Choice(["multiplicative", "physical"]), default=None,
+                     help="Measurement noise: 'multiplicative' (train: N(1, 1 %) on the measurements, the paper's; "
+                          "evaluate-model: none) or 'physical' (noisy pos/neg photos rebuilt; lumimvs.model.sensor_noise)."),
+        click.option("--full-well", type=click.FloatRange(0, min_open=True), default=None, metavar="E",
+                     help="Physical noise: electrons at full scale (shot noise; default 20000)."),
+        click.option("--read-noise", type=click.FloatRange(0), default=None, metavar="E",
+                     help="Physical noise: read noise, electrons (default 3)."),
+        click.option("--headroom", type=click.FloatRange(1), default=None,
+                     help="Physical noise: a photo's full scale is this times its brightest value in the batch (default 1.25)."),
+        click.option("--relative-noise", type=click.FloatRange(0), default=None, metavar="SIGMA",
+                     help="Physical noise: per-pixel noise proportional to the value, e.g. 0.1 for a path tracer's (default 0)."),
+        click.option("--gain-noise", type=click.FloatRange(0), default=None, metavar="SIGMA",
+                     help="Physical noise: per-photo gain error N(1, SIGMA) (default 0)."),
+        click.option("--outlier-share", type=click.FloatRange(0, 1), default=None,
+                     help="Physical noise: share of outlier pixels (default 0)."),
+        click.option("--outlier-kind", type=click.Choice(["student_t", "salt"]), default=None,
+                     help="Physical noise: Student-t outliers (default) or salt (the pixel reads full scale)."),
+        click.option("--outlier-scale", type=click.FloatRange(0), default=None,
+                     help="Physical noise: scale of the Student-t outliers, of full scale (default 0.05)."),
+    ]
+    for opt in reversed(opts):
+        f = opt(f)
+    return f
+
+
+def _sensor_noise(noise_kind, base, values):
+    """The ``SensorNoiseConfig`` the options ask for (``None``: multiplicative), starting from ``base``
+    (a run's saved one, or ``None``); a physical-noise option without physical noise is a usage error."""
+    from lumimvs.model.sensor_noise import SensorNoiseConfig
+
+    given = {fld: values[fld] for fld, _ in _NOISE_FIELDS if values.get(fld) is not None}
+    physical = noise_kind == "physical" or (noise_kind is None and base is not None)
+    if not physical:
+        if given:
+            flag = dict(_NOISE_FIELDS)[sorted(given)[0]]
+            raise click.UsageError(f"{flag} needs --noise physical")
+        return None
+    d = {**(base.to_dict() if base is not None else {}), **given}
+    try:
+        return SensorNoiseConfig.from_dict(d, "--noise physical")
+    except LumimvsError as e:
+        raise click.UsageError(str(e)) from None
+
+
 def register(cli: click.Group) -> None:
     """Add the training-stage commands to the ``lumimvs`` group."""
 
@@ -69,6 +122,7 @@ def register(cli: click.Group) -> None:
                   help="Training points per cluster of neighbours (same material and views; default 1, the paper's generator).")
     @click.option("--cluster-radius", type=click.FloatRange(0, min_open=True), default=None, metavar="MM",
                   help="Largest distance of a cluster's neighbours from its anchor (default 3 mm).")
+    @_noise_options
     @click.option("--init", "init_model", metavar="MODEL", default=None,
                   help="Fine-tune: start from this model folder (or 'default'); --steps then all go to the joint phase.")
     @click.option("--seed", type=click.IntRange(min=0), default=None, help="Seed (default 0).")
@@ -81,8 +135,9 @@ def register(cli: click.Group) -> None:
     @click.option("--overwrite", is_flag=True, help="Delete the run in --out and start over.")
     @click.option("--quiet", is_flag=True, help="No progress bar.")
     def train(rig_spec, out, steps, steps_sensitive, steps_insensitive, steps_joint, k, lr, lam, m_sensitive,
-              m_insensitive, branch, occlusion, metal_share, max_pair_angle, cluster_size, cluster_radius, init_model, seed, device, threads, checkpoint_every, log_every, eval_batches, resume,
-              overwrite, quiet):
+              m_insensitive, branch, occlusion, metal_share, max_pair_angle, cluster_size, cluster_radius, noise_kind,
+              full_well, read_noise, headroom, relative_noise, gain_noise, outlier_share, outlier_kind, outlier_scale,
+              init_model, seed, device, threads, checkpoint_every, log_every, eval_batches, resume, overwrite, quiet):
         """Train the photometric feature transform for a rig (pre-train each branch, then jointly).
 
         Writes RUN/config.json, RUN/log.jsonl, RUN/checkpoints/last.pt and, at the end, the model
@@ -122,6 +177,10 @@ def register(cli: click.Group) -> None:
                 d[key] = val
         if rig_spec is not None:
             d["rig"] = rig_spec
+        noise = _sensor_noise(noise_kind, base.sensor_noise, dict(
+            full_well=full_well, read_noise=read_noise, headroom=headroom, relative_sigma=relative_noise,
+            gain_sigma=gain_noise, outlier_share=outlier_share, outlier_kind=outlier_kind, outlier_scale=outlier_scale))
+        d["sensor_noise"] = None if noise is None else noise.to_dict()
         cfg = TrainConfig.from_dict(d)
         try:
             run_dir = run(cfg, out, resume=resume, overwrite=overwrite, progress=not quiet)
@@ -156,21 +215,27 @@ def register(cli: click.Group) -> None:
                   help="Held-out points per cluster of neighbours (1: the paper's measure; 25 / c clusters per batch).")
     @click.option("--cluster-radius", type=click.FloatRange(0, min_open=True), default=3.0, show_default=True, metavar="MM",
                   help="Largest distance of a cluster's neighbours from its anchor.")
+    @_noise_options
     @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON (the last line).")
     def evaluate_model_cmd(model_dir, rig_spec, batches, k, branch, device, occlusion, metal_share, max_pair_angle,
-                           cluster_size, cluster_radius, as_json):
+                           cluster_size, cluster_radius, noise_kind, full_well, read_noise, headroom, relative_noise,
+                           gain_noise, outlier_share, outlier_kind, outlier_scale, as_json):
         """Held-out L_main of a model (the paper's Table 1; uninformative features: about 80.5 at k = 25)."""
         from lumimvs.render.sampling import SamplingConfig
         from lumimvs.train.evaluate import evaluate_model
         from lumimvs.train.trainer import resolve_device
 
+        noise = _sensor_noise(noise_kind, None, dict(
+            full_well=full_well, read_noise=read_noise, headroom=headroom, relative_sigma=relative_noise,
+            gain_sigma=gain_noise, outlier_share=outlier_share, outlier_kind=outlier_kind, outlier_scale=outlier_scale))
         net, rig = _load(model_dir, rig_spec)
         dev = resolve_device(device)
         try:
             res = evaluate_model(net.to(dev), rig, n_batches=batches, k=k, branch=branch, device=dev,
                                  sampling=SamplingConfig(occlusion=occlusion, metal_share=metal_share,
                                                          max_pair_angle=max_pair_angle, cluster_size=cluster_size,
-                                                         cluster_radius=cluster_radius))
+                                                         cluster_radius=cluster_radius),
+                                 sensor_noise=noise)
         except ValueError as e:
             raise LumimvsError(f"{model_dir}: {e}") from None
         res["model"] = str(model_dir)
@@ -182,7 +247,8 @@ def register(cli: click.Group) -> None:
             click.echo(f"L_main = {res['l_main']:.2f} +- {res['stderr']:.2f} (k = {k}, {batches} batches, "
                        f"branch {res['branch']}, rig {rig.name}, occlusion {occlusion:g}, metal share {metal_share:g}"
                        + (f", pairs within {max_pair_angle:g} deg" if max_pair_angle is not None else "")
-                       + (f", clusters of {cluster_size} within {cluster_radius:g} mm" if cluster_size > 1 else "") + ")")
+                       + (f", clusters of {cluster_size} within {cluster_radius:g} mm" if cluster_size > 1 else "")
+                       + (f", physical noise {noise.to_dict()}" if noise is not None else "") + ")")
 
     @cli.command("snapshot")
     @click.option("--run", "run_dir", type=click.Path(path_type=Path), required=True, help="Training run folder.")

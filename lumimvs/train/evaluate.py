@@ -23,6 +23,7 @@ import torch
 
 from lumimvs.model.loss import e1_loss
 from lumimvs.model.network import FeatureNet, RigMismatchError
+from lumimvs.model.sensor_noise import SensorNoiseConfig, noisy_measurements
 from lumimvs.render.sampling import SamplingConfig, sample_training_batch
 
 #: Seed of the held-out set (the same for every model, so numbers are comparable).
@@ -40,7 +41,8 @@ def heldout_rng(seed: int = EVAL_SEED) -> np.random.Generator:
 @torch.no_grad()
 def evaluate_model(net: FeatureNet, rig, n_batches: int = DEFAULT_BATCHES, k: int = 25, seed: int = EVAL_SEED,
                    branch: str | None = None, device: str | torch.device | None = None,
-                   sampling: SamplingConfig | None = None) -> dict[str, Any]:
+                   sampling: SamplingConfig | None = None,
+                   sensor_noise: SensorNoiseConfig | None = None) -> dict[str, Any]:
     """Held-out ``L_main`` of ``net`` on ``rig``.
 
     Args:
@@ -53,6 +55,9 @@ def evaluate_model(net: FeatureNet, rig, n_batches: int = DEFAULT_BATCHES, k: in
             ``"insensitive"`` scores one branch's code of a two-branch model).
         device: where to run the network (default: where its parameters are).
         sampling: distribution of the held-out points (default ``SamplingConfig()``: the training distribution).
+        sensor_noise: score the features of measurements rebuilt from noisy pos/neg photos
+            (``lumimvs.model.sensor_noise``), drawn from a generator seeded by ``seed``, so the
+            noise too is the same for every model; default ``None``, noise-free (the paper's measure).
 
     Returns:
         ``{"l_main": mean, "stderr": std / sqrt(batches), "std": per-batch std, "k", "batches",
@@ -79,18 +84,35 @@ def evaluate_model(net: FeatureNet, rig, n_batches: int = DEFAULT_BATCHES, k: in
     was_training = net.training
     net.eval()
     losses = np.empty(n_batches)
+    noise_gen = None
+    if sensor_noise is not None:
+        noise_gen = torch.Generator(device="cpu")
+        noise_gen.manual_seed(int(np.random.SeedSequence([int(seed), _EVAL_STREAM, 1]).generate_state(1)[0]))
     try:
         for b in range(n_batches):
             batch = sample_training_batch(rig, k, rng, sampling, out=buf)
             x = torch.from_numpy(batch.lumitexels).to(device)
             v = torch.from_numpy(batch.view_spec).to(device)
-            h = net(x, v, branch)  # (k, 2, d)
+            if sensor_noise is None:
+                h = net(x, v, branch)  # (k, 2, d)
+            else:
+                h = net.features_from_measurements(*_noisy_measure(net, x, branch, sensor_noise, noise_gen), v, branch)
             losses[b] = float(e1_loss(h[:, 0], h[:, 1]))
     finally:
         net.train(was_training)
     std = float(losses.std(ddof=1))
-    return {
+    extra = {} if sensor_noise is None else {"sensor_noise": sensor_noise.to_dict()}
+    return {**extra,
         "l_main": float(losses.mean()), "stderr": std / math.sqrt(n_batches), "std": std, "k": int(k),
         "batches": int(n_batches), "seed": int(seed), "branch": branch, "rig_name": rig.name,
         "rig_fingerprint": rig.fingerprint(),
     }
+
+
+def _noisy_measure(net: FeatureNet, x: torch.Tensor, branch: str, cfg: SensorNoiseConfig, gen: torch.Generator):
+    """``(meas_sens, meas_insens)`` of ``x`` rebuilt from noisy photos; ``None`` for a branch not scored."""
+    out = []
+    for layer, name in ((net.sensitive_patterns, "sensitive"), (net.insensitive_patterns, "insensitive")):
+        wanted = layer is not None and branch in ("both", name)
+        out.append(noisy_measurements(x, layer.normalized_weight(), cfg, gen) if wanted else None)
+    return tuple(out)

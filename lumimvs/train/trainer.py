@@ -61,6 +61,7 @@ from lumimvs.io.files import (
     write_text_atomic,
 )
 from lumimvs.model.loss import e1_loss, total_loss
+from lumimvs.model.sensor_noise import SensorNoiseConfig
 from lumimvs.model.network import (
     FeatureNet,
     NetworkConfig,
@@ -132,6 +133,11 @@ class TrainConfig:
     """Std of the multiplicative ``N(1, sigma)`` measurement noise in training (the paper: 1 %).
     Copied into the network configuration's ``noise_sigma``."""
 
+    sensor_noise: SensorNoiseConfig | dict | None = None
+    """Physical photo noise instead of the multiplicative ``noise_sigma`` (``None``: the paper's 1 %):
+    a ``lumimvs.model.sensor_noise.SensorNoiseConfig`` or a dict of its fields; the measurements are
+    rebuilt from noisy positive and negative photos. Copied into the network configuration."""
+
     occlusion: float = 0.0
     """Share of the training points self-shadowed by a random occluder fixed in the object frame
     (``lumimvs.render.sampling.SamplingConfig.occlusion``; 0 = the paper's unoccluded generator)."""
@@ -183,12 +189,20 @@ class TrainConfig:
     def __post_init__(self):
         if isinstance(self.network, dict):
             self.network = dict(self.network)
+        if self.sensor_noise is not None and not isinstance(self.sensor_noise, SensorNoiseConfig):
+            try:
+                self.sensor_noise = SensorNoiseConfig.from_dict(self.sensor_noise)
+            except FormatError as e:
+                raise FormatError("<train config>", f"sensor_noise.{e.field}" if e.field else "sensor_noise",
+                                  e.problem) from None
 
     # ------------------------------------------------------------------ (de)serialisation
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         if isinstance(self.network, NetworkConfig):
             d["network"] = self.network.to_dict()
+        if isinstance(self.sensor_noise, SensorNoiseConfig):
+            d["sensor_noise"] = self.sensor_noise.to_dict()
         return d
 
     @classmethod
@@ -271,6 +285,10 @@ class TrainConfig:
                               f"is {net['n_leds']} but rig {rig.name!r} has {rig.n_leds} LEDs")
         net["n_leds"] = rig.n_leds
         net["noise_sigma"] = float(self.noise_sigma)
+        if self.sensor_noise is not None:
+            net["sensor_noise"] = self.sensor_noise.to_dict()
+        else:
+            net.pop("sensor_noise", None)
         branch = net.get("branch", "both")
         if branch == "sensitive":
             net.setdefault("m_insensitive", 0)
@@ -391,7 +409,7 @@ def _phase_loss(net: FeatureNet, phase: str, x: torch.Tensor, v: torch.Tensor, c
 
 #: Fields added after runs were first saved: an older run's config without them had their default.
 _LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_angle": None, "cluster_size": 1,
-                 "cluster_radius": 3.0}
+                 "cluster_radius": 3.0, "sensor_noise": None}
 
 
 def _comparable(d: dict[str, Any]) -> dict[str, Any]:
@@ -605,9 +623,9 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
     Args:
         config: the run's configuration (resolved against the rig and saved as ``config.json``).
         out_dir: the run folder (created).
-        resume: continue the run in ``out_dir`` from ``checkpoints/last.pt`` (from step 0 if the
-            run has no checkpoint yet). The configuration must be the run's, except for
-            ``RUNTIME_FIELDS`` (``ConfigMismatchError`` otherwise).
+        resume: continue the run in ``out_dir`` from ``checkpoints/last.pt`` (``CheckpointError`` if
+            it is missing). The configuration must be the run's, except for ``RUNTIME_FIELDS``
+            (``ConfigMismatchError`` otherwise).
         overwrite: delete an existing run in ``out_dir`` (its config, log, checkpoints, model) first.
         progress: show a tqdm progress bar (loss, phase, steps/s) on stderr.
         stop_at: stop after this global step (a checkpoint is written, no model): for training in
@@ -638,9 +656,11 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
             raise ConfigMismatchError(f"{cfg_path}: the run was trained on rig {saved.get('rig_name')!r} "
                                       f"(fingerprint {saved.get('rig_fingerprint')}), not on {rig.name!r} "
                                       f"(fingerprint {doc['rig_fingerprint']}); was its rig.json changed?")
-        if ckpt_path.exists():
-            ckpt = load_checkpoint(ckpt_path)
-            _check_same_config(ckpt_path, ckpt["config"], doc["config"], "configuration")
+        if not ckpt_path.exists():  # resuming from step 0 would silently rewrite the run's log
+            raise CheckpointError(ckpt_path, None, "no such file: nothing to resume from (the run stopped before "
+                                  "its first checkpoint, or the file was removed); start over with --overwrite")
+        ckpt = load_checkpoint(ckpt_path)
+        _check_same_config(ckpt_path, ckpt["config"], doc["config"], "configuration")
     if cfg.init is not None:  # which weights the run started from, fixed when it first starts
         doc["init_model"] = saved["init_model"] if resume and "init_model" in saved else _init_record(cfg.init, cfg.network)
     if overwrite:  # only once every check has passed
@@ -690,7 +710,7 @@ def _init_record(spec: str, netcfg: NetworkConfig) -> dict[str, Any]:
     folder = resolve_model_dir(spec)
     card = read_model_card(folder)
     want, have = netcfg.to_dict(), card["config"]
-    diff = sorted(k for k in want if k != "noise_sigma" and want[k] != have.get(k))
+    diff = sorted(k for k in want if k not in ("noise_sigma", "sensor_noise") and want[k] != have.get(k))
     if diff:
         raise FormatError(folder / "model.json", "config", "its network is not this run's ("
                           + "; ".join(f"{k}: {have.get(k)!r} there, {want[k]!r} here" for k in diff[:4]) + ")")

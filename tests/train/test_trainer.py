@@ -289,11 +289,17 @@ def test_fine_tuning_refuses_a_replaced_init_model(tmp_path, reference):
     cfg = small_cfg(init=str(base), steps_sensitive=0, steps_insensitive=0, steps_joint=4)
     run(cfg, tmp_path / "ft", progress=False, stop_at=0)  # started, no checkpoint yet
     (tmp_path / "ft" / "checkpoints" / "last.pt").unlink()
+    record = json.loads((tmp_path / "ft" / "config.json").read_text())["init_model"]
     shutil.rmtree(base)
     run(small_cfg(steps_joint=5), tmp_path / "other", progress=False)
     shutil.copytree(tmp_path / "other" / "model", base)
-    with pytest.raises(FormatError, match="weights_sha256"):
+    # resuming without a checkpoint is refused (issue 17, defect 5) before the init model is read ...
+    with pytest.raises(CheckpointError, match=r"last\.pt"):
         run(cfg, tmp_path / "ft", resume=True, progress=False)
+    # ... and the init loader itself refuses weights other than the recorded ones
+    net = tr.FeatureNet(load_model(base).config)
+    with pytest.raises(FormatError, match="weights_sha256"):
+        tr._load_init(net, cfg, record)
 
 
 def test_runs_saved_before_occlusion_existed_still_resume(tmp_path):
@@ -309,3 +315,50 @@ def test_runs_saved_before_occlusion_existed_still_resume(tmp_path):
         run(small_cfg(occlusion=0.5), out, resume=True, progress=False)
     with pytest.raises(ConfigMismatchError, match="max_pair_angle"):
         run(small_cfg(max_pair_angle=45), out, resume=True, progress=False)
+
+
+PHYSICAL = {"full_well": 2000.0, "read_noise": 3.0, "relative_sigma": 0.05, "gain_sigma": 0.02, "outlier_share": 0.01}
+
+
+def test_physical_noise_trains_resumes_exactly_and_is_recorded(tmp_path, reference):
+    ref = tmp_path / "ref"
+    run(small_cfg(sensor_noise=PHYSICAL), ref, progress=False)
+    out = tmp_path / "run"
+    run(small_cfg(sensor_noise=PHYSICAL), out, progress=False, stop_at=6)
+    run(small_cfg(sensor_noise=PHYSICAL, checkpoint_every=5), out, resume=True, progress=False)
+    assert_same_weights(weights(out), weights(ref))
+    assert log_losses(out) == log_losses(ref)
+    # another noise than the default run's: other weights
+    a, b = weights(ref), weights(reference)
+    assert not all(torch.equal(a[k], b[k]) for k in a)
+    cfg = json.loads((ref / "config.json").read_text())["config"]
+    assert cfg["sensor_noise"]["full_well"] == 2000.0 and cfg["network"]["sensor_noise"] == cfg["sensor_noise"]
+    net = load_model(ref / "model")
+    assert net.config.sensor_noise.relative_sigma == 0.05 and net.card["train_config"]["sensor_noise"]["gain_sigma"] == 0.02
+    with pytest.raises(ConfigMismatchError, match="sensor_noise"):
+        run(small_cfg(), out, resume=True, progress=False)
+    with pytest.raises(FormatError, match="sensor_noise.full_well"):
+        TrainConfig(sensor_noise={"full_well": 0})
+
+
+def test_default_run_config_has_no_sensor_noise(reference):
+    cfg = json.loads((reference / "config.json").read_text())["config"]
+    assert cfg["sensor_noise"] is None and "sensor_noise" not in cfg["network"]
+
+
+def test_fine_tune_with_physical_noise_from_a_multiplicative_model(tmp_path, reference):
+    out = tmp_path / "ft"
+    run(small_cfg(init=str(reference / "model"), steps_sensitive=0, steps_insensitive=0, steps_joint=2,
+                  sensor_noise=PHYSICAL), out, progress=False)
+    assert load_model(out / "model").config.sensor_noise is not None
+
+
+def test_resume_with_a_missing_checkpoint_is_a_clear_error(tmp_path):
+    """Issue 17, defect 5: it used to restart from step 0 and rewrite the log."""
+    out = tmp_path / "run"
+    run(small_cfg(), out, progress=False, stop_at=3)
+    (out / "checkpoints" / "last.pt").unlink()
+    log = (out / "log.jsonl").read_text()
+    with pytest.raises(CheckpointError, match=r"last\.pt.*no such file"):
+        run(small_cfg(), out, resume=True, progress=False)
+    assert (out / "log.jsonl").read_text() == log and not (out / "checkpoints" / "last.pt").exists()
