@@ -1,0 +1,1 @@
+"""Exports of captures and reconstructions to other tools' formats (``docs/exports.md``)."""
