@@ -85,8 +85,9 @@ class DiligentReconstructConfig:
 
     def feature_settings(self) -> dict:
         """The settings the feature maps depend on (the model by its weights, in ``made_from``)."""
-        return {"method": self.method, "pca_components": self.pca_components,
-                "match_brightness": self.match_brightness if self.method == "features" else None}
+        learned = self.method == "features"  # the mean photo is one channel: no PCA, no brightness match
+        return {"method": self.method, "pca_components": self.pca_components if learned else None,
+                "match_brightness": self.match_brightness if learned else None}
 
     def validate(self) -> None:
         from lumimvs.cli_types import BATCH, PCA, check_number

@@ -102,3 +102,42 @@ def test_evaluate_known_answers(root, tmp_path):
     write_points_ply(tmp_path / "half.ply", half)
     m = drec.evaluate(tmp_path / "half.ply", root, "egg", taus=[1.0], spacing=0.5)
     assert m["accuracy"][0] == pytest.approx(1.0) and 0.35 < m["completeness"][0] < 0.65
+
+
+def test_features_of_another_object_folder_or_model_are_refused(root, tmp_path, capsys):
+    """``features/`` is reused only if made from the same object files, model weights and settings."""
+    import os
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(root, data)                                    # times kept: the same object
+    rec = tmp_path / "rec"
+    quick = drec.DiligentReconstructConfig(method="mean-photo", device="cpu",
+                                           patchmatch=drec.PatchMatchConfig(window_radius=1, num_iterations=1,
+                                                                            num_source_views=2, top_k_views=1))
+    try:
+        drec.reconstruct(quick, data, "egg", rec, progress=False)
+    except drec.LumimvsError as e:
+        assert "fusion produced no points" in str(e)
+    (rec / "reconstruct.json").unlink(missing_ok=True)             # as if killed before the end
+    record = rec / "features" / "config.json"
+    doc = json.loads(record.read_text())
+    assert doc["config"] == {"method": "mean-photo", "pca_components": None, "match_brightness": None}
+    before = (rec / "features" / "00.npy").read_bytes()
+    photo = data / "mvpmsData" / "eggPNG" / "view_04" / "017.png"
+    st = photo.stat()
+    os.utime(photo, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # a photo re-taken
+    with pytest.raises(drec.LumimvsError, match=r"features/config.json: made from other inputs .*object.*files"):
+        drec.reconstruct(quick, data, "egg", rec, progress=False)
+    assert (rec / "features" / "00.npy").read_bytes() == before
+    # a model's features are not the mean photo's: the model is looked at before anything is reused
+    with pytest.raises(drec.LumimvsError, match="needs a model"):
+        drec.reconstruct(drec.DiligentReconstructConfig(method="features"), data, "egg", rec, progress=False)
+    doc.pop("made_from")                                           # as an older lumimvs wrote it
+    record.write_text(json.dumps(doc))
+    os.utime(photo, ns=(st.st_atime_ns, st.st_mtime_ns))
+    capsys.readouterr()
+    assert main(["diligent", "reconstruct", "--root", str(data), "--object", "egg", "--out", str(rec),
+                 "--method", "mean-photo", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "older lumimvs" in err and "Traceback" not in err

@@ -78,3 +78,72 @@ def test_reconstruct_cli_passes_the_source_rules(textured_capture, tmp_path):
     pm = json.loads((rec / "reconstruct.json").read_text())["patchmatch"]
     assert (pm["top_k_views"], pm["view_selection"], pm["cost_truncation"]) == (2, "pixel", 1.5)
     assert main(["reconstruct", str(textured_capture), "--out", str(tmp_path / "r2"), "--view-selection", "best"]) == 2
+
+
+def _quick(method="fullon"):
+    return ReconstructConfig(features=FeatureConfig(method=method),
+                             patchmatch=PatchMatchConfig(window_radius=2, num_iterations=1, geom_consistency=False))
+
+
+def _run_stages(cfg, capture, rec):
+    """features + PatchMatch (+ fusion, which may find nothing with one iteration: the maps are what counts)."""
+    try:
+        run(cfg, capture, rec, progress=False)
+    except LumimvsError as e:
+        assert "fusion produced no points" in str(e)
+
+
+def test_maps_of_another_capture_are_refused_at_every_stage(textured_capture, tmp_path, capsys):
+    import os
+    import shutil
+
+    from lumimvs.features.transform import run as run_features
+
+    other = tmp_path / "other"
+    shutil.copytree(textured_capture, other)                       # the same photos (times kept) ...
+    photo = other / "views" / "03" / "fullon.tif"
+    st = photo.stat()
+    os.utime(photo, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # ... but one re-taken: another capture
+    rec = tmp_path / "rec"
+    cfg = _quick()
+    _run_stages(cfg, textured_capture, rec)
+    maps = {p: p.read_bytes() for p in sorted((rec / "mvs").rglob("*.npy"))}
+    with pytest.raises(LumimvsError, match=r"features/config.json: made from other inputs .*photo files"):
+        run(cfg, other, rec, progress=False)
+    # the features redone from the other capture: the depth maps of the first one are then the stale part
+    run_features(cfg.features, other, rec, overwrite=True, progress=False)
+    with pytest.raises(LumimvsError, match=r"mvs/patchmatch.json: made from other inputs .*photo files"):
+        run(cfg, other, rec, progress=False)
+    assert {p: p.read_bytes() for p in sorted((rec / "mvs").rglob("*.npy"))} == maps
+    capsys.readouterr()
+    assert main(["reconstruct", str(other), "--out", str(rec), "--method", "fullon", "--window-radius", "2",
+                 "--iterations", "1", "--no-geom"]) == 2
+    err = capsys.readouterr().err
+    assert "patchmatch.json: made from other inputs" in err and "Traceback" not in err
+
+
+def test_the_rigs_working_volume_bounds_the_depths(textured_capture, tmp_path):
+    """PatchMatch's depth range comes from the capture's rig.json, not from PatchMatchConfig's defaults."""
+    import shutil
+
+    cap = tmp_path / "cap"
+    shutil.copytree(textured_capture, cap)
+    rig = json.loads((cap / "rig.json").read_text())
+    rig["working_volume"] = {"min": [-40.0, -40.0, 0.0], "max": [40.0, 40.0, 90.0]}
+    (cap / "rig.json").write_text(json.dumps(rig))
+    rec = tmp_path / "rec"
+    _run_stages(_quick(), cap, rec)
+    pm = json.loads((rec / "mvs" / "patchmatch.json").read_text())
+    assert pm["working_volume_min"] == [-40.0, -40.0, 0.0] and pm["working_volume_max"] == [40.0, 40.0, 90.0]
+    # the depths found lie in the range of the rig's volume swept around the turntable axis
+    from lumimvs.capture.format import load_capture
+    from lumimvs.mvs.patchmatch import depth_range_from_volume
+    from lumimvs.pipeline import cams_from_object
+
+    cams = cams_from_object(load_capture(cap))
+    for v in (0, 5):
+        lo, hi = depth_range_from_volume(cams[v], (-40.0, -40.0, 0.0), (40.0, 40.0, 90.0))
+        d = np.load(rec / "mvs" / "photometric" / "depth" / f"{v:02d}.npy")
+        assert d[d > 0].min() >= lo - 1e-3 and d[d > 0].max() <= hi + 1e-3
+        wide = depth_range_from_volume(cams[v], (-75.0, -75.0, -30.0), (75.0, 75.0, 120.0))
+        assert wide[0] < lo - 1 and wide[1] > hi + 1                # the default range would be wider
