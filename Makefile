@@ -5,6 +5,7 @@ VENV    ?= .venv
 BIN     := $(VENV)/bin
 TORCH   ?= torch==2.13.0
 STAMP   := $(VENV)/.installed
+MITSUBA := $(VENV)/.installed-mitsuba
 
 .PHONY: demo test test-fast install bench clean
 
@@ -16,12 +17,16 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
+# The optional independent renderer (Mitsuba 3) for its tests; where it cannot install, they skip.
+$(MITSUBA): $(STAMP)
+	$(BIN)/python -m pip install -q -e ".[dev,mitsuba]" && touch $(MITSUBA) || echo "mitsuba not installed: its tests skip"
+
 install: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/lumimvs demo --out out/demo
 
-test: $(STAMP)
+test: $(STAMP) $(MITSUBA)
 	$(BIN)/python -m pytest -q
 
 # The edit-test loop: everything but the end-to-end runs marked slow.
