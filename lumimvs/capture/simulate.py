@@ -367,6 +367,42 @@ def _write_ply_points(path: Path, pts: np.ndarray) -> None:
 
 
 # ---------------------------------------------------------------------- run
+def _view_files(cap: Capture, v: int, names) -> list[Path]:
+    """The files a finished view ``v`` consists of: its photos, its mask, its ground truth."""
+    gdir = cap.root / "gt" / "views" / f"{v:02d}"
+    return ([cap.photo_path(v, n) for n in names] + [cap.view_dir(v) / "mask.png"]
+            + [gdir / f for f in ("depth.npy", "normal.npy", "mask.npy")])
+
+
+def _view_finished(cap: Capture, v: int, names) -> bool:
+    """View ``v`` has its finished-marker and every file of it, at the size the marker records (a
+    marker of an older lumimvs records none: then the files must exist)."""
+    marker = cap.view_dir(v) / DONE_MARKER
+    if not marker.is_file():
+        return False
+    try:
+        sizes = json.loads(marker.read_text() or "{}").get("sizes", {})
+    except (json.JSONDecodeError, AttributeError):
+        return False
+    for f in _view_files(cap, v, names):
+        rel = str(f.relative_to(cap.root))
+        if not f.is_file() or (rel in sizes and f.stat().st_size != sizes[rel]):
+            return False
+    return True
+
+
+def _remove_views_beyond(out: Path, n: int) -> None:
+    """Remove the view folders (photos and ground truth) numbered ``n`` and up: an overwritten
+    capture with fewer views must not keep the old capture's extra views."""
+    import shutil
+
+    for parent in (out / "views", out / "gt" / "views"):
+        if parent.is_dir():
+            for d in parent.iterdir():
+                if d.is_dir() and d.name.isdigit() and int(d.name) >= n:
+                    shutil.rmtree(d)
+
+
 def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress: bool = True,
         stats: dict | None = None) -> Path:
     """Simulate a capture into ``out``; views already written are skipped unless ``overwrite``.
@@ -423,10 +459,11 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
         if overwrite:
             for v in range(rig.turntable.num_views):
                 (out / f"views/{v:02d}" / DONE_MARKER).unlink(missing_ok=True)
+            _remove_views_beyond(out, rig.turntable.num_views)
 
     gt = out / "gt"
     gt.mkdir(exist_ok=True)
-    todo = [v for v in range(rig.turntable.num_views) if not (cap.view_dir(v) / DONE_MARKER).exists()]
+    todo = [v for v in range(rig.turntable.num_views) if not _view_finished(cap, v, names)]
     stats.update(views_rendered=len(todo), samples=0, render_seconds=0.0, n_leds=rig.n_leds, photos=len(names),
                  width=rig.camera.width, height=rig.camera.height)
     def write_view(v: int, r: ViewRender) -> None:
@@ -441,7 +478,8 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
         for fname, arr in (("depth.npy", r.depth), ("normal.npy", r.normal), ("mask.npy", r.mask)):
             with atomic_path(gdir / fname) as tmp:
                 np.save(tmp, arr)
-        write_text_atomic(vdir / DONE_MARKER, "")  # last: a killed run redoes this view
+        sizes = {str(f.relative_to(out)): f.stat().st_size for f in _view_files(cap, v, names)}
+        write_text_atomic(vdir / DONE_MARKER, json.dumps({"sizes": sizes}))  # last: a killed run redoes this view
 
     # a view's photos are exposed and written (~1 s, mostly libpng, which releases the GIL) while the
     # next view renders; one view in flight bounds the memory. Measured on 4 views, alternating
