@@ -54,7 +54,7 @@ def simulate(scene, rig_spec, model, patterns, pattern_file, views, scale, file_
 
     if list_scenes:
         for name, d in BUILTIN_SCENES.items():
-            click.echo(f"{name:<16} {d['shape'].get('type', 'mesh'):<10} material {d['material']['type']}")
+            click.echo(f"{name:<24} {d['shape'].get('type', 'mesh'):<10} material {d['material']['type']}")
         return
     if out is None:
         raise LumimvsError("--out is required")

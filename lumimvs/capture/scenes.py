@@ -76,6 +76,10 @@ BUILTIN_SCENES: dict[str, dict[str, Any]] = {
                                  {"type": "uniform", "rho_d": [0.3, 0.45, 0.6], "rho_s": 1.5, "alpha_x": 0.08, "alpha_y": 0.08}]},
     },
 }
+# the independent renderer's scenes (Mitsuba BSDFs; lumimvs/capture/mitsuba_scenes.py)
+from lumimvs.capture.mitsuba_scenes import MITSUBA_SCENES  # noqa: E402
+
+BUILTIN_SCENES.update(MITSUBA_SCENES)
 DEFAULT_SCENE = "glossy-blob"
 
 
