@@ -19,6 +19,7 @@ BAD_NUMBERS = [
     (["simulate", "--rig", "lightstage-lite", "--views", "1", "--out", OUT], "--views"),
     (["simulate", "--rig", "lightstage-lite", "--views", "1000000000", "--out", OUT], "360"),
     (["simulate", "--rig", "lightstage-lite", "--supersample", "0", "--out", OUT], "--supersample"),
+    (["simulate", "--rig", "lightstage-lite", "--seed", "-1", "--out", OUT], "--seed"),
     (["rig", "export", "lightstage-lite", "--scale", "-1", "--out", OUT], "--scale"),
     (["rig", "show", "lightstage-lite", "--scale", "inf"], "--scale"),
     (["demo", "--scale", "0", "--out", OUT], "--scale"),

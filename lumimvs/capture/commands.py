@@ -32,7 +32,7 @@ def register(cli: click.Group) -> None:
 @click.option("--supersample", type=click.IntRange(1, 16), default=2, show_default=True, help="Sub-pixel rays per axis at object edges.")
 @click.option("--supersample-all", is_flag=True,
               help="Supersample every object pixel, not only the edges (a pixel integrates its area; slower).")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--renderer", type=click.Choice(["lumimvs", "mitsuba"]), default="lumimvs", show_default=True,
               help="Who renders the photos: our simulator, or Mitsuba 3 (an independent path tracer; "
               "pip install 'lumimvs[mitsuba]'). The ground truth is ours either way.")
