@@ -184,8 +184,9 @@ def _clip_reflectances(bsdf: dict, prefix: str = "") -> tuple[dict, dict[str, li
 
 
 # ------------------------------------------------------------------ camera
-def sensor_dict(rig: Rig, spp: int, stride: int = 1) -> dict:
-    """A ``perspective`` sensor for the rig camera (every ``stride``-th pixel, as a smaller film)."""
+def sensor_dict(rig: Rig, spp: int, stride: int = 1, crop: tuple[int, int, int, int] | None = None) -> dict:
+    """A ``perspective`` sensor for the rig camera (every ``stride``-th pixel, as a smaller film);
+    ``crop`` = ``(x0, y0, width, height)`` renders only that window of the film."""
     mi = import_mitsuba()
     cam = rig.camera
     K = cam.K
@@ -193,6 +194,11 @@ def sensor_dict(rig: Rig, spp: int, stride: int = 1) -> dict:
     f, cx, cy = K[0, 0] / stride, K[0, 2] / stride, K[1, 2] / stride
     # Mitsuba's camera looks along +z with +x left, +y up; OpenCV's has x right, y down
     to_world = cam.world_from_cam @ np.diag([-1.0, -1.0, 1.0, 1.0])
+    film = {"type": "hdrfilm", "width": int(W), "height": int(H), "rfilter": {"type": "box"},
+            "pixel_format": "rgb", "component_format": "float32", "sample_border": False}
+    if crop is not None:
+        film.update(crop_offset_x=int(crop[0]), crop_offset_y=int(crop[1]), crop_width=int(crop[2]),
+                    crop_height=int(crop[3]))
     return {
         "type": "perspective",
         "fov": float(np.degrees(2 * np.arctan(W / (2 * f)))), "fov_axis": "x",
@@ -202,8 +208,7 @@ def sensor_dict(rig: Rig, spp: int, stride: int = 1) -> dict:
         "near_clip": 1.0, "far_clip": 1e5,
         "to_world": mi.ScalarTransform4f(to_world.tolist()),
         "sampler": {"type": "independent", "sample_count": int(spp)},
-        "film": {"type": "hdrfilm", "width": int(W), "height": int(H), "rfilter": {"type": "box"},
-                 "pixel_format": "rgb", "component_format": "float32", "sample_border": False},
+        "film": film,
     }
 
 
@@ -278,10 +283,12 @@ class MitsubaLightstage:
         self._sensors: dict[tuple[int, int], Any] = {}
         self._theta = None
 
-    def sensor(self, spp: int, stride: int = 1):
-        key = (int(spp), int(stride))
+    def sensor(self, spp: int, stride: int = 1, crop: tuple[int, int, int, int] | None = None):
+        key = (int(spp), int(stride), crop)
         if key not in self._sensors:
-            self._sensors[key] = self.mi.load_dict(sensor_dict(self.rig, spp, stride))
+            if len(self._sensors) > 8:
+                self._sensors.clear()
+            self._sensors[key] = self.mi.load_dict(sensor_dict(self.rig, spp, stride, crop))
         return self._sensors[key]
 
     def set_theta(self, theta: float) -> None:
@@ -308,11 +315,13 @@ class MitsubaLightstage:
             self.params[f"led{f}.emitter.sampling_weight"] = float(power[f] / power.max()) if power.max() > 0 else 1.0
         self.params.update()
 
-    def render(self, values: np.ndarray, theta: float, spp: int, seed: int = 0, stride: int = 1) -> np.ndarray:
-        """Radiance photo ``(H, W, 3)`` float32 under LED ``values`` at turntable angle ``theta``."""
+    def render(self, values: np.ndarray, theta: float, spp: int, seed: int = 0, stride: int = 1,
+               crop: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """Radiance photo ``(H, W, 3)`` float32 (the ``crop`` window's, if given) under LED ``values``
+        at turntable angle ``theta``."""
         self.set_theta(theta)
         self.set_leds(values)
-        img = self.mi.render(self.scene, sensor=self.sensor(spp, stride), spp=int(spp), seed=int(seed))
+        img = self.mi.render(self.scene, sensor=self.sensor(spp, stride, crop), spp=int(spp), seed=int(seed))
         return np.array(img, dtype=np.float32)
 
 
@@ -364,6 +373,22 @@ def render_view(scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg, pixel_
     stage = lightstage_for(scene, rig, int(getattr(cfg, "max_depth", 8)))
     mask, depth, normal = _ground_truth(scene, rig, theta, pixel_stride)
     seed = view_seed(cfg.seed, theta)
-    photos = np.stack([stage.render(W_photos[:, k], theta, spp, seed, pixel_stride)
-                       for k in range(W_photos.shape[1])], axis=-1)
-    return ViewRender(photos[: mask.shape[0], : mask.shape[1]], mask, depth, normal, int(mask.size) * spp)
+    photos = np.zeros(mask.shape + (3, W_photos.shape[1]), np.float32)
+    crop = object_window(mask)
+    if crop is not None:  # only the object reflects light: the rest of the film is black
+        x0, y0, w, h = crop
+        photos[y0:y0 + h, x0:x0 + w] = np.stack([stage.render(W_photos[:, k], theta, spp, seed, pixel_stride, crop)
+                                                 for k in range(W_photos.shape[1])], axis=-1)
+    n = 0 if crop is None else crop[2] * crop[3] * spp
+    return ViewRender(photos, mask, depth, normal, int(n))
+
+
+def object_window(mask: np.ndarray, margin: int = 3) -> tuple[int, int, int, int] | None:
+    """``(x0, y0, width, height)`` of the mask's bounding box grown by ``margin`` pixels (edge pixels
+    that the centre rays miss still see part of the object); ``None`` for an empty mask."""
+    if not mask.any():
+        return None
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    y0, y1 = max(0, rows[0] - margin), min(mask.shape[0], rows[-1] + 1 + margin)
+    x0, x1 = max(0, cols[0] - margin), min(mask.shape[1], cols[-1] + 1 + margin)
+    return int(x0), int(y0), int(x1 - x0), int(y1 - y0)
