@@ -13,6 +13,10 @@ smoke run or a candidate model does not replace the full table's record), and en
 ``{"tau": 1.0, "results": {SCENE: {METHOD: {"accuracy": a, "completeness": c, "fscore": f}}}}``.
 ``--quick``: 1/32 scale (128 x 94), 12 views, no shadows, window radius 3, 3 iterations, taus
 2.5 / 5 mm (a pixel is ~2.4 mm there).
+``--renderer mitsuba [--spp N]``: the photos from Mitsuba 3 (``lumimvs simulate --renderer mitsuba``);
+the default scenes are then those it can render (glossy-blob and the ``mitsuba-*`` scenes), the
+cache is ``OUT/TAG-mitsuba-Nspp/``, the record ``quality-mitsuba.json`` (``--quick``: 1/8 scale,
+Mitsuba's pixels must stay square; 6 views, 16 spp).
 """
 
 from __future__ import annotations
@@ -45,7 +49,11 @@ def main(argv=None):
                     help="model folder of the features method (default: the shipped model); captures photograph its patterns")
     ap.add_argument("--threads", type=int, default=None, help="torch / numba threads")
     ap.add_argument("--out", type=Path, default=Path("runs/quality"))
+    ap.add_argument("--renderer", choices=("lumimvs", "mitsuba"), default="lumimvs",
+                    help="who renders the photos (mitsuba: an independent path tracer)")
+    ap.add_argument("--spp", type=int, default=None, help="Mitsuba samples per pixel (default 64, --quick 16)")
     args = ap.parse_args(argv)
+    mitsuba = args.renderer == "mitsuba"
     if args.threads:
         import torch
 
@@ -55,12 +63,24 @@ def main(argv=None):
             load_model(resolve_model_dir(args.model))
         except LumimvsError as e:
             sys.exit(f"quality.py: --model: {e}")
-    scenes = args.scenes.split(",") if args.scenes else scene_names()
+    if args.scenes:
+        scenes = args.scenes.split(",")
+    elif mitsuba:  # the scenes whose materials it renders (lumimvs/capture/mitsuba_render.py)
+        scenes = ["glossy-blob"] + [s for s in scene_names() if s.startswith("mitsuba-")]
+    else:
+        scenes = [s for s in scene_names() if not s.startswith("mitsuba-")]
     base = dict(scale=args.scale, views=args.views, methods=tuple(args.methods.split(",")), model=args.model)
     if args.quick:
         base.update(scale=1 / 32, views=12, taus=(2.5, 5.0), window_radius=3, num_iterations=3,
                     simulate={"shadows": False, "supersample": 1})
+    if mitsuba:
+        spp = args.spp or (16 if args.quick else 64)
+        if args.quick:
+            base.update(scale=0.125, views=6)
+        base["simulate"] = {**base.get("simulate", {}), "renderer": "mitsuba", "spp": spp}
     tag = "quick" if args.quick else f"{base['scale']:g}-{base['views'] or 24}v"
+    if mitsuba:
+        tag += f"-mitsuba-{spp}spp"
     results, rows, t0 = {}, [], time.perf_counter()
     for scene in scenes:
         cfg = DemoConfig(scene=scene, **base)
@@ -86,6 +106,8 @@ def main(argv=None):
     line = {"tau": tau, "results": {s: headline(r, tau) for s, r in results.items()}}
     RESULTS.mkdir(exist_ok=True)
     name = "quality-quick" if args.quick else "quality" if args.model == "default" else "quality-model"
+    if mitsuba:
+        name = name.replace("quality", "quality-mitsuba", 1)
     (RESULTS / f"{name}.json").write_text(json.dumps({
         **line, "full": results, "robustness": {str(k): v for k, v in robustness.items()}, "config": base,
         "quick": args.quick, "seconds": time.perf_counter() - t0, "machine": machine(), "date": time.strftime("%Y-%m-%d"),
