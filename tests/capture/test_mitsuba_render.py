@@ -136,3 +136,11 @@ def test_cli_refuses_non_square_pixels(tmp_path, capsys):
     assert main(["simulate", "--renderer", "mitsuba", "--scale", "0.03125", "--views", "2", "--patterns", "fullon",
                  "--out", str(out)]) == 2
     assert "square pixels" in capsys.readouterr().err
+
+
+def test_object_window_is_the_mask_box_with_a_margin():
+    mask = np.zeros((20, 30), bool)
+    mask[5:8, 10:20] = True
+    assert mr.object_window(mask, margin=3) == (7, 2, 16, 9)
+    assert mr.object_window(np.ones((4, 5), bool)) == (0, 0, 5, 4)
+    assert mr.object_window(np.zeros((4, 5), bool)) is None
