@@ -95,6 +95,21 @@ class SamplingConfig:
     noise_sigma: float = 0.0
     """Multiplicative noise N(1, sigma) on every lumitexel entry (0 = none). The network's own
     measurement noise is applied by its pattern layer; this one is for robustness studies."""
+    led_gain_sigma: float = 0.0
+    """Calibration error of the LED intensities (0 = none): every LED's entries are multiplied by
+    ``max(0, N(1, sigma))``, one factor per LED shared by the whole batch (one rig, mis-calibrated)."""
+    view_gain_sigma: float = 0.0
+    """Camera gain error per view (0 = none): each lumitexel (a point at one view) is multiplied by
+    ``max(0, N(1, sigma))``; the two views of a pair get independent factors."""
+    interreflection: float = 0.0
+    """Share of the points lit also by a smooth interreflection (0 = none, the paper's generator):
+    an additive term ``s * mean(c) * 4 max(0, d_l . a)`` on lumitexel ``c``, low-frequency in LED
+    space, with ``d_l`` the world direction from the working volume's centre to LED ``l``, ``a`` a
+    random unit axis fixed in the object frame (the neighbouring surface that bounces the light,
+    turned with the object) and ``s`` uniform in ``[0, interreflection_strength]``; the lobe
+    averages to about ``s * mean(c)`` over the sphere."""
+    interreflection_strength: float = 0.3
+    """Largest strength ``s`` of the interreflection term, relative to the lumitexel's mean."""
 
 
 @dataclass
@@ -109,6 +124,10 @@ class TrainingBatch:
         occluder_axis, occluder_offset: ``(k, 3)`` and ``(k,)``, the cap ``d . axis > offset`` of
             object-frame LED directions hidden at each point (offset 2: none); ``None`` when the
             sampling has no occlusion.
+        bounce_axis, bounce_strength: ``(k, 3)`` object-frame axes and ``(k,)`` strengths of the
+            interreflection terms (strength 0: none); ``None`` without ``interreflection``.
+        led_gain: ``(L,)`` LED calibration factors; ``None`` without ``led_gain_sigma``.
+        view_gain: ``(k, 2)`` camera gain factors; ``None`` without ``view_gain_sigma``.
     """
 
     lumitexels: np.ndarray
@@ -117,6 +136,10 @@ class TrainingBatch:
     points: SurfacePoints
     occluder_axis: np.ndarray | None = None
     occluder_offset: np.ndarray | None = None
+    bounce_axis: np.ndarray | None = None
+    bounce_strength: np.ndarray | None = None
+    led_gain: np.ndarray | None = None
+    view_gain: np.ndarray | None = None
 
 
 def _orthonormal_tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -269,10 +292,40 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
     occluder = (None, None)
     if cfg.occlusion > 0:
         occluder = _occlude(lum, points, theta, rig, rng, cfg)
+    extra = {}
+    # each drawn only when its option is on, after everything else, so the other streams stay as they were
+    if cfg.interreflection > 0:
+        axis = rng.normal(size=(k, 3))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        strength = rng.uniform(0.0, cfg.interreflection_strength, size=k) * (rng.random(k) < cfg.interreflection)
+        lum += interreflection_term(lum, theta, rig, axis, strength)
+        extra.update(bounce_axis=axis, bounce_strength=strength)
+    if cfg.led_gain_sigma > 0:
+        gain = np.maximum(rng.normal(1.0, cfg.led_gain_sigma, size=lum.shape[-1]), 0.0)
+        lum *= gain.astype(np.float32)
+        extra["led_gain"] = gain
+    if cfg.view_gain_sigma > 0:
+        gain = np.maximum(rng.normal(1.0, cfg.view_gain_sigma, size=(k, 2)), 0.0)
+        lum *= gain[..., None].astype(np.float32)
+        extra["view_gain"] = gain
     if cfg.noise_sigma > 0:
         lum = lum * rng.normal(1.0, cfg.noise_sigma, size=lum.shape).astype(np.float32)
     view_spec = np.stack([np.cos(theta), np.sin(theta)], -1).astype(np.float32)
-    return TrainingBatch(lum, theta, view_spec, points, *occluder)
+    return TrainingBatch(lum, theta, view_spec, points, *occluder, **extra)
+
+
+def interreflection_term(lum: np.ndarray, theta: np.ndarray, rig: Rig, axis: np.ndarray,
+                         strength: np.ndarray) -> np.ndarray:
+    """``(k, 2, L)`` float32 smooth interreflection ``s * mean(c) * 4 max(0, d_l . R(theta) a)`` of
+    ``SamplingConfig.interreflection`` for lumitexels ``lum (k, 2, L)`` at angles ``theta (k, 2)``,
+    object-frame axes ``axis (k, 3)`` and strengths ``strength (k,)``."""
+    centre = np.mean(np.asarray(rig.working_volume, dtype=np.float64), axis=0)
+    d = rig.leds.positions - centre
+    d /= np.linalg.norm(d, axis=1, keepdims=True)                      # (L, 3) world
+    a = np.einsum("kvij,kj->kvi", rotation_z(theta), axis)              # (k, 2, 3) world
+    lobe = 4.0 * np.maximum(np.einsum("kvi,li->kvl", a, d), 0.0)
+    level = strength[:, None, None] * lum.mean(axis=-1, keepdims=True, dtype=np.float64)
+    return (level * lobe).astype(np.float32)
 
 
 def _occlude(lum, points, theta, rig, rng, cfg):

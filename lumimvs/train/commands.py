@@ -92,6 +92,23 @@ def _sensor_noise(noise_kind, base, values):
         raise click.UsageError(str(e)) from None
 
 
+def _randomisation_options(f):
+    """The domain-randomisation options of the sampler shared by ``train`` and ``evaluate-model``."""
+    opts = [
+        click.option("--led-gain", "led_gain_sigma", type=click.FloatRange(0), default=None, metavar="SIGMA",
+                     help="LED calibration error: per-LED factors N(1, SIGMA) per batch (default 0, the paper's generator)."),
+        click.option("--view-gain", "view_gain_sigma", type=click.FloatRange(0), default=None, metavar="SIGMA",
+                     help="Camera gain error per view, N(1, SIGMA) (default 0)."),
+        click.option("--interreflection", type=click.FloatRange(0, 1), default=None,
+                     help="Share of points given a smooth interreflection term (default 0)."),
+        click.option("--interreflection-strength", type=click.FloatRange(0), default=None,
+                     help="Largest strength of that term, relative to the lumitexel's mean (default 0.3)."),
+    ]
+    for opt in reversed(opts):
+        f = opt(f)
+    return f
+
+
 def register(cli: click.Group) -> None:
     """Add the training-stage commands to the ``lumimvs`` group."""
 
@@ -123,6 +140,7 @@ def register(cli: click.Group) -> None:
     @click.option("--cluster-radius", type=click.FloatRange(0, min_open=True), default=None, metavar="MM",
                   help="Largest distance of a cluster's neighbours from its anchor (default 3 mm).")
     @_noise_options
+    @_randomisation_options
     @click.option("--init", "init_model", metavar="MODEL", default=None,
                   help="Fine-tune: start from this model folder (or 'default'); --steps then all go to the joint phase.")
     @click.option("--seed", type=click.IntRange(min=0), default=None, help="Seed (default 0).")
@@ -137,7 +155,7 @@ def register(cli: click.Group) -> None:
     def train(rig_spec, out, steps, steps_sensitive, steps_insensitive, steps_joint, k, lr, lam, m_sensitive,
               m_insensitive, branch, occlusion, metal_share, max_pair_angle, cluster_size, cluster_radius, noise_kind,
               full_well, read_noise, headroom, relative_noise, gain_noise, outlier_share, outlier_kind, outlier_scale,
-              init_model, seed, device, threads, checkpoint_every, log_every, eval_batches, resume, overwrite, quiet):
+              led_gain_sigma, view_gain_sigma, interreflection, interreflection_strength, init_model, seed, device, threads, checkpoint_every, log_every, eval_batches, resume, overwrite, quiet):
         """Train the photometric feature transform for a rig (pre-train each branch, then jointly).
 
         Writes RUN/config.json, RUN/log.jsonl, RUN/checkpoints/last.pt and, at the end, the model
@@ -170,7 +188,10 @@ def register(cli: click.Group) -> None:
         for key, val in (("steps_sensitive", steps_sensitive), ("steps_insensitive", steps_insensitive),
                          ("steps_joint", steps_joint), ("k", k), ("lr", lr), ("lam", lam), ("occlusion", occlusion),
                          ("metal_share", metal_share), ("max_pair_angle", max_pair_angle),
-                         ("cluster_size", cluster_size), ("cluster_radius", cluster_radius), ("seed", seed),
+                         ("cluster_size", cluster_size), ("cluster_radius", cluster_radius),
+                         ("led_gain_sigma", led_gain_sigma), ("view_gain_sigma", view_gain_sigma),
+                         ("interreflection", interreflection), ("interreflection_strength", interreflection_strength),
+                         ("seed", seed),
                          ("device", device), ("threads", threads), ("checkpoint_every", checkpoint_every),
                          ("log_every", log_every), ("eval_batches", eval_batches)):
             if val is not None:
@@ -216,10 +237,12 @@ def register(cli: click.Group) -> None:
     @click.option("--cluster-radius", type=click.FloatRange(0, min_open=True), default=3.0, show_default=True, metavar="MM",
                   help="Largest distance of a cluster's neighbours from its anchor.")
     @_noise_options
+    @_randomisation_options
     @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON (the last line).")
     def evaluate_model_cmd(model_dir, rig_spec, batches, k, branch, device, occlusion, metal_share, max_pair_angle,
                            cluster_size, cluster_radius, noise_kind, full_well, read_noise, headroom, relative_noise,
-                           gain_noise, outlier_share, outlier_kind, outlier_scale, as_json):
+                           gain_noise, outlier_share, outlier_kind, outlier_scale, led_gain_sigma, view_gain_sigma,
+                           interreflection, interreflection_strength, as_json):
         """Held-out L_main of a model (the paper's Table 1; uninformative features: about 80.5 at k = 25)."""
         from lumimvs.render.sampling import SamplingConfig
         from lumimvs.train.evaluate import evaluate_model
@@ -228,19 +251,22 @@ def register(cli: click.Group) -> None:
         noise = _sensor_noise(noise_kind, None, dict(
             full_well=full_well, read_noise=read_noise, headroom=headroom, relative_sigma=relative_noise,
             gain_sigma=gain_noise, outlier_share=outlier_share, outlier_kind=outlier_kind, outlier_scale=outlier_scale))
+        randomisation = {key: val for key, val in (
+            ("led_gain_sigma", led_gain_sigma), ("view_gain_sigma", view_gain_sigma), ("interreflection", interreflection),
+            ("interreflection_strength", interreflection_strength)) if val is not None}
         net, rig = _load(model_dir, rig_spec)
         dev = resolve_device(device)
         try:
             res = evaluate_model(net.to(dev), rig, n_batches=batches, k=k, branch=branch, device=dev,
                                  sampling=SamplingConfig(occlusion=occlusion, metal_share=metal_share,
                                                          max_pair_angle=max_pair_angle, cluster_size=cluster_size,
-                                                         cluster_radius=cluster_radius),
+                                                         cluster_radius=cluster_radius, **randomisation),
                                  sensor_noise=noise)
         except ValueError as e:
             raise LumimvsError(f"{model_dir}: {e}") from None
         res["model"] = str(model_dir)
         res.update(occlusion=occlusion, metal_share=metal_share, max_pair_angle=max_pair_angle,
-                   cluster_size=cluster_size, cluster_radius=cluster_radius)
+                   cluster_size=cluster_size, cluster_radius=cluster_radius, **randomisation)
         if as_json:
             click.echo(json.dumps(res))
         else:
@@ -248,7 +274,8 @@ def register(cli: click.Group) -> None:
                        f"branch {res['branch']}, rig {rig.name}, occlusion {occlusion:g}, metal share {metal_share:g}"
                        + (f", pairs within {max_pair_angle:g} deg" if max_pair_angle is not None else "")
                        + (f", clusters of {cluster_size} within {cluster_radius:g} mm" if cluster_size > 1 else "")
-                       + (f", physical noise {noise.to_dict()}" if noise is not None else "") + ")")
+                       + (f", physical noise {noise.to_dict()}" if noise is not None else "")
+                       + "".join(f", {key} {val:g}" for key, val in randomisation.items()) + ")")
 
     @cli.command("snapshot")
     @click.option("--run", "run_dir", type=click.Path(path_type=Path), required=True, help="Training run folder.")

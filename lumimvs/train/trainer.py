@@ -158,6 +158,19 @@ class TrainConfig:
     cluster_radius: float = 3.0
     """Largest distance (mm) of a cluster's neighbours from its anchor."""
 
+    led_gain_sigma: float = 0.0
+    """LED calibration error: per-LED factors ``N(1, sigma)`` shared by a batch
+    (``lumimvs.render.sampling.SamplingConfig.led_gain_sigma``; 0 = the paper's generator)."""
+
+    view_gain_sigma: float = 0.0
+    """Camera gain error per view (``SamplingConfig.view_gain_sigma``; 0 = the paper's generator)."""
+
+    interreflection: float = 0.0
+    """Share of the points given a smooth interreflection term (``SamplingConfig.interreflection``; 0 = none)."""
+
+    interreflection_strength: float = 0.3
+    """Largest strength of that term, relative to the lumitexel's mean (``SamplingConfig.interreflection_strength``)."""
+
     init: str | None = None
     """A model folder (or ``default``) whose weights start the run instead of a random
     initialisation: fine-tuning. Its network configuration must equal this run's."""
@@ -261,6 +274,11 @@ class TrainConfig:
         if isinstance(self.cluster_radius, bool) or not (isinstance(self.cluster_radius, (int, float))
                                                          and 0 < self.cluster_radius < math.inf):
             bad("cluster_radius", f"must be a finite number > 0 (mm), got {self.cluster_radius!r}")
+        for fld, hi in (("led_gain_sigma", math.inf), ("view_gain_sigma", math.inf), ("interreflection", 1.0),
+                        ("interreflection_strength", math.inf)):
+            v = getattr(self, fld)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= hi and math.isfinite(v)):
+                bad(fld, f"must be a finite number in [0, {hi:g}], got {v!r}")
         if self.init is not None and (not isinstance(self.init, str) or not self.init):
             bad("init", f"must be a model folder, 'default' or null, got {self.init!r}")
         if not isinstance(self.device, str) or not (self.device in ("auto", "cpu") or self.device.startswith("cuda")):
@@ -409,7 +427,8 @@ def _phase_loss(net: FeatureNet, phase: str, x: torch.Tensor, v: torch.Tensor, c
 
 #: Fields added after runs were first saved: an older run's config without them had their default.
 _LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_angle": None, "cluster_size": 1,
-                 "cluster_radius": 3.0, "sensor_noise": None}
+                 "cluster_radius": 3.0, "sensor_noise": None, "led_gain_sigma": 0.0, "view_gain_sigma": 0.0,
+                 "interreflection": 0.0, "interreflection_strength": 0.3}
 
 
 def _comparable(d: dict[str, Any]) -> dict[str, Any]:
@@ -682,7 +701,10 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
     buf = np.empty((2 * cfg.k, 1, rig.n_leds), np.float32)
     sampling = SamplingConfig(occlusion=float(cfg.occlusion), metal_share=float(cfg.metal_share),
                               max_pair_angle=None if cfg.max_pair_angle is None else float(cfg.max_pair_angle),
-                              cluster_size=int(cfg.cluster_size), cluster_radius=float(cfg.cluster_radius))
+                              cluster_size=int(cfg.cluster_size), cluster_radius=float(cfg.cluster_radius),
+                              led_gain_sigma=float(cfg.led_gain_sigma), view_gain_sigma=float(cfg.view_gain_sigma),
+                              interreflection=float(cfg.interreflection),
+                              interreflection_strength=float(cfg.interreflection_strength))
 
     def draw():
         batch = sample_training_batch(rig, cfg.k, rng, sampling, out=buf)

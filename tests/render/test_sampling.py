@@ -4,6 +4,7 @@ from lumimvs.render import render_lumitexels
 from lumimvs.render.sampling import (
     SamplingConfig,
     facing_camera,
+    interreflection_term,
     led_directions_object_frame,
     neighbours,
     occluder_visibility,
@@ -190,3 +191,47 @@ def test_cluster_batches_share_material_and_views_and_stay_close():
         np.testing.assert_array_equal(batch.lumitexels[:, j], render_lumitexels(batch.points, RIG, batch.theta[:, j]))
     # k not a multiple of the cluster size: the last cluster is cut short
     assert sample_training_batch(RIG, 7, np.random.default_rng(4), SamplingConfig(cluster_size=3)).lumitexels.shape[0] == 7
+
+
+def test_domain_randomisation_options_match_their_formulas():
+    """LED calibration gain, camera gain per view and the smooth interreflection term, each drawn
+    after the rendering: the same seed without them gives the clean batch they act on."""
+    cfg = SamplingConfig(led_gain_sigma=0.1, view_gain_sigma=0.05, interreflection=0.5, interreflection_strength=0.3)
+    clean = sample_training_batch(RIG, 12, np.random.default_rng(3))
+    b = sample_training_batch(RIG, 12, np.random.default_rng(3), cfg)
+    np.testing.assert_array_equal(b.theta, clean.theta)
+    np.testing.assert_array_equal(b.points.position, clean.points.position)
+    # the reference: per point and view, by explicit loops
+    centre = np.mean(RIG.working_volume, axis=0)
+    want = np.empty_like(clean.lumitexels, dtype=np.float64)
+    for i in range(12):
+        for v in range(2):
+            c = clean.lumitexels[i, v].astype(np.float64)
+            a_world = rotation_z(b.theta[i, v]) @ b.bounce_axis[i]
+            bounce = np.zeros_like(c)
+            for l in range(RIG.n_leds):
+                d = RIG.leds.positions[l] - centre
+                bounce[l] = 4.0 * max(0.0, float(d @ a_world) / np.linalg.norm(d))
+            want[i, v] = (c + b.bounce_strength[i] * c.mean() * bounce) * b.led_gain * b.view_gain[i, v]
+    np.testing.assert_allclose(b.lumitexels, want, rtol=2e-5, atol=1e-9)
+    assert b.led_gain.shape == (RIG.n_leds,) and b.view_gain.shape == (12, 2)
+    assert 0.05 < np.std(b.led_gain) < 0.15 and np.all(b.led_gain >= 0)
+    assert np.all((b.bounce_strength >= 0) & (b.bounce_strength <= 0.3))
+    lit = b.bounce_strength > 0
+    assert 0 < lit.sum() < 12  # a share of the points, not all
+    # the term is smooth in LED space: a cosine lobe, zero on half the LEDs
+    term = b.lumitexels[lit][:, 0] / (b.led_gain * b.view_gain[lit][:, :1]) - clean.lumitexels[lit][:, 0]
+    assert np.mean(term <= 1e-9) > 0.3
+    # off: no extra fields and the old stream
+    assert clean.led_gain is None and clean.view_gain is None and clean.bounce_axis is None
+
+
+def test_interreflection_lobe_averages_to_its_strength():
+    rng = np.random.default_rng(0)
+    lum = np.full((200, 2, RIG.n_leds), 2.0, np.float32)
+    theta = rng.uniform(0, 2 * np.pi, (200, 2))
+    axis = rng.normal(size=(200, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    t = interreflection_term(lum, theta, RIG, axis, np.full(200, 0.25))
+    # over random axes the lobe's LED mean is ~1, so the added mean is ~ s * mean(c) = 0.5
+    assert abs(t.mean() - 0.5) < 0.05

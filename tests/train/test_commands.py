@@ -128,3 +128,39 @@ def test_train_init_puts_steps_into_the_joint_phase(trained, tmp_path):
     assert card["steps"] == {"sensitive": 0, "insensitive": 0, "joint": 3, "total": 3, "total_with_init": 10}
     assert card["train_config"]["max_pair_angle"] == 50 and card["train_config"]["cluster_size"] == 5
     assert card["train_config"]["occlusion"] == 0.3 and card["init_model"]["model"] == str(trained / "model")
+
+
+def test_noise_and_randomisation_options(trained, tmp_path, capsys):
+    model = str(trained / "model")
+    capsys.readouterr()
+    assert main(["evaluate-model", "--model", model, "--json", "--batches", "2", "--noise", "physical",
+                 "--full-well", "100", "--relative-noise", "0.1", "--outlier-share", "0.01"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["sensor_noise"]["full_well"] == 100 and res["sensor_noise"]["outlier_share"] == 0.01
+    assert main(["evaluate-model", "--model", model, "--json", "--batches", "2", "--led-gain", "0.1",
+                 "--interreflection", "0.5"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["led_gain_sigma"] == 0.1 and res["interreflection"] == 0.5
+    # a physical-noise option without --noise physical is a usage error naming it
+    assert main(["evaluate-model", "--model", model, "--full-well", "100"]) == 2
+    assert "--full-well" in capsys.readouterr().err
+    assert main(["train", "--rig", LITE, "--out", str(tmp_path / "x"), "--read-noise", "2", "--quiet"]) == 2
+    assert not (tmp_path / "x").exists()
+    out = tmp_path / "run"
+    assert main(["train", "--rig", LITE, "--out", str(out), *QUICK, "--noise", "physical", "--full-well", "500",
+                 "--view-gain", "0.05", "--checkpoint-every", "2"]) == 0
+    cfg = json.loads((out / "config.json").read_text())["config"]
+    assert cfg["sensor_noise"]["full_well"] == 500 and cfg["sensor_noise"]["read_noise"] == 3.0
+    assert cfg["view_gain_sigma"] == 0.05
+    assert main(["train", "--out", str(out), "--resume", "--quiet"]) == 0  # the run's noise is kept
+    assert main(["train", "--out", str(out), "--resume", "--quiet", "--full-well", "600"]) == 2
+    assert "different configuration" in capsys.readouterr().err
+
+
+def test_resume_with_a_missing_checkpoint_names_it(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--rig", LITE, "--out", str(out), *QUICK]) == 0
+    (out / "checkpoints" / "last.pt").unlink()
+    capsys.readouterr()
+    assert main(["train", "--out", str(out), "--resume", "--quiet"]) == 2
+    assert "last.pt" in capsys.readouterr().err

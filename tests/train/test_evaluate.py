@@ -101,3 +101,18 @@ def test_shipped_model_loads_on_cpu_and_matches_its_card():
     ev = evaluate_model(net, rig, n_batches=card["heldout_loss"]["batches"])
     assert abs(ev["l_main"] - card["heldout_loss"]["l_main"]) < 0.5
     assert ev["l_main"] < 15  # issue 6's target at 8 measurements
+
+
+def test_physical_noise_is_seeded_and_only_where_asked(lite):
+    from lumimvs.model.sensor_noise import SensorNoiseConfig
+
+    net = _net(lite, seed=1)
+    clean = evaluate_model(net, lite, n_batches=3)
+    cfg = SensorNoiseConfig(full_well=50.0, relative_sigma=0.3)
+    a = evaluate_model(net, lite, n_batches=3, sensor_noise=cfg)
+    b = evaluate_model(net, lite, n_batches=3, sensor_noise=cfg)
+    assert a == b and a["l_main"] != clean["l_main"]  # the noise is part of the fixed held-out set
+    assert a["sensor_noise"]["full_well"] == 50.0 and "sensor_noise" not in clean
+    assert evaluate_model(net, lite, n_batches=3) == clean  # and does not leak into the clean measure
+    single = evaluate_model(net, lite, n_batches=3, sensor_noise=cfg, branch="insensitive")
+    assert single["branch"] == "insensitive"
