@@ -16,7 +16,7 @@ share one ground truth. The Mitsuba scene:
   the directly seen LEDs (the background stays black, as in our simulator), with shadows and
   interreflections up to ``max_depth``.
 
-All photos of a view use one sampler seed (common random numbers): the sampled paths do not depend
+The sampler is ``multijitter`` (stratified). All photos of a view use one sampler seed (common random numbers): the sampled paths do not depend
 on the LED values, so the photos of one view are one Monte-Carlo estimate of each pixel's
 lumitexel, dotted with each pattern.
 """
@@ -207,7 +207,8 @@ def sensor_dict(rig: Rig, spp: int, stride: int = 1, crop: tuple[int, int, int, 
         "principal_point_offset_y": float(0.5 - (cy + 0.5) / H),
         "near_clip": 1.0, "far_clip": 1e5,
         "to_world": mi.ScalarTransform4f(to_world.tolist()),
-        "sampler": {"type": "independent", "sample_count": int(spp)},
+        # stratified samples: a third to a half of the independent sampler's noise at 16 spp (docs/results.md)
+        "sampler": {"type": "multijitter", "sample_count": int(spp)},
         "film": film,
     }
 
