@@ -81,15 +81,51 @@ def compare(b_mit: np.ndarray, b_ours: np.ndarray, b_mit2: np.ndarray, mask: np.
     }
 
 
+def compare_samplers(scene_name: str, samplers: list[str], spp: int) -> None:
+    """Per-photo Monte-Carlo noise (two seeds) of each sampler, on the first two pattern photos."""
+    from lumimvs.capture import mitsuba_render as mr
+    from lumimvs.rig import Camera
+
+    base = load_rig("lightstage-paper", 1.0)
+    c, s = base.camera, 128 / base.camera.width
+    K = c.K.copy()
+    K[:2, :2] *= s
+    K[:2, 2] = (K[:2, 2] + 0.5) * s - 0.5
+    rig = Rig(base.leds, Camera(128, int(round(c.height * s)), K, c.cam_from_world), base.turntable,
+              base.working_volume, base.radiometric_scale, base.name)  # square pixels
+    scene = load_scene(scene_name, rig.working_volume)
+    _, names, W = build_pattern_sets(SimulateConfig(patterns=("model",)), rig)
+    stage = mr.MitsubaLightstage(scene, rig)
+    rows, record = [], {"scene": scene_name, "spp": spp, "width": 128, "by_sampler": {}}
+    for sampler in samplers:
+        mr.SAMPLER = sampler
+        stage._sensors.clear()
+        t0, noise = time.perf_counter(), []
+        for k in (0, 1):
+            a, b = (stage.render(W[:, k], 0.0, spp, seed) for seed in (1, 2))
+            lit = (a + b).sum(-1) > 0.05 * (a + b).sum(-1).max()
+            noise.append(float(np.median(np.abs(a - b)[lit] / (a + b)[lit] * np.sqrt(2))))
+        record["by_sampler"][sampler] = {"rel_noise": noise, "seconds": time.perf_counter() - t0}
+        rows.append({"sampler": sampler, f"relative noise per pixel, {names[0]} / {names[1]} (%)":
+                     f"{100 * noise[0]:.1f} / {100 * noise[1]:.1f}"})
+    print_table(rows, list(rows[0]))
+    finish("renderer_crosscheck_samplers", record)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="glossy-blob")
     ap.add_argument("--view", type=int, default=0, help="turntable view of the 24")
     ap.add_argument("--spp", default="16,64,256", help="comma-separated Mitsuba samples per pixel")
     ap.add_argument("--max-depth", type=int, default=8)
+    ap.add_argument("--samplers", default=None,
+                    help="instead: the Monte-Carlo noise of Mitsuba's samplers (comma-separated, e.g. "
+                         "independent,multijitter) at the first --spp, 128 x 94 pixels")
     ap.add_argument("--exact-shadows", action="store_true", help="ours: one shadow ray per LED (default: per 80 mm cell)")
     args = ap.parse_args(argv)
 
+    if args.samplers:
+        return compare_samplers(args.scene, args.samplers.split(","), int(args.spp.split(",")[0]))
     rig = load_rig("lightstage-paper", 0.125)
     rig = Rig(rig.leds, rig.camera, Turntable.uniform(24), rig.working_volume, rig.radiometric_scale, rig.name)
     scene = load_scene(args.scene, rig.working_volume)

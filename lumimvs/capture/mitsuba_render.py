@@ -38,6 +38,9 @@ LLVM_CANDIDATES = tuple(f"/usr/lib/{arch}/libLLVM-{v}.so" for v in (19, 18, 17, 
                         for arch in ("x86_64-linux-gnu", "aarch64-linux-gnu")) + \
     tuple(f"/usr/lib/llvm-{v}/lib/libLLVM.so" for v in (19, 18, 17, 16))
 
+#: stratified samples: a third to a half of the independent sampler's noise at 16 spp (docs/results.md)
+SAMPLER = "multijitter"
+
 INSTALL_HINT = ("pip install 'lumimvs[mitsuba]' (Mitsuba 3); its CPU variants need libLLVM >= 16 "
                 "(apt-get install -y libllvm19, or set DRJIT_LIBLLVM_PATH to the .so)")
 
@@ -207,8 +210,7 @@ def sensor_dict(rig: Rig, spp: int, stride: int = 1, crop: tuple[int, int, int, 
         "principal_point_offset_y": float(0.5 - (cy + 0.5) / H),
         "near_clip": 1.0, "far_clip": 1e5,
         "to_world": mi.ScalarTransform4f(to_world.tolist()),
-        # stratified samples: a third to a half of the independent sampler's noise at 16 spp (docs/results.md)
-        "sampler": {"type": "multijitter", "sample_count": int(spp)},
+        "sampler": {"type": SAMPLER, "sample_count": int(spp)},
         "film": film,
     }
 
