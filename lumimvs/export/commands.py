@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from lumimvs.cli_types import OUT_DIR
+
 
 def register(cli: click.Group) -> None:
     cli.add_command(export)
@@ -23,7 +25,7 @@ _OVERWRITE = click.option("--overwrite", is_flag=True, help="Replace an existing
 
 @export.command("colmap")
 @click.argument("rec", type=click.Path(path_type=Path))
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="Workspace folder to write.")
+@click.option("--out", type=OUT_DIR, required=True, help="Workspace folder to write.")
 @_CAPTURE
 @_OVERWRITE
 def export_colmap_cmd(rec, out, capture, overwrite):
@@ -31,3 +33,18 @@ def export_colmap_cmd(rec, out, capture, overwrite):
     from lumimvs.export.colmap_workspace import export_colmap
 
     click.echo(f"wrote {export_colmap(rec, out, capture=capture, overwrite=overwrite)}")
+
+
+@export.command("idr")
+@click.argument("source", metavar="REC|CAPTURE", type=click.Path(path_type=Path))
+@click.option("--out", type=OUT_DIR, required=True, help="Folder to write.")
+@click.option("--normals", type=click.Choice(["auto", "mvs", "photometric-stereo", "none"]), default="auto", show_default=True,
+              help="Normal maps: the reconstruction's (mvs), per-pixel photometric stereo from the face photos, or none; "
+                   "auto: mvs for a reconstruction, photometric stereo for a capture with face photos.")
+@_CAPTURE
+@_OVERWRITE
+def export_idr_cmd(source, out, normals, capture, overwrite):
+    """A capture or reconstruction for IDR / NeuS / SuperNormal / RNb-NeuS: cameras.npz, image/, mask/, normals."""
+    from lumimvs.export.idr import export_idr
+
+    click.echo(f"wrote {export_idr(source, out, capture=capture, overwrite=overwrite, normals=normals)}")
