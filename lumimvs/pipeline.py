@@ -29,7 +29,7 @@ from lumimvs.capture.format import load_capture
 from lumimvs.errors import LumimvsError
 from lumimvs.features.transform import FeatureConfig, resolve_device
 from lumimvs.features.transform import run as run_features
-from lumimvs.io.files import check_output_dir, write_json_atomic
+from lumimvs.io.files import check_output_dir, load_npy, write_json_atomic
 from lumimvs.io.provenance import check_rerun
 from lumimvs.io.images import read_image
 from lumimvs.io.ply import write_points_ply
@@ -91,7 +91,7 @@ def _colour_images(capture, rec: Path) -> list[np.ndarray]:
 
 def load_feature_maps(rec: Path, num_views: int, device) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
     """``REC/features/NN.npy`` as ``(C, H, W)`` tensors and ``REC/masks/NN.png`` as bool ``(H, W)``."""
-    images = [torch.from_numpy(np.load(rec / "features" / f"{v:02d}.npy")).permute(2, 0, 1).contiguous().to(device)
+    images = [torch.from_numpy(load_npy(rec / "features" / f"{v:02d}.npy", ndim=3)).permute(2, 0, 1).contiguous().to(device)
               for v in range(num_views)]
     masks = [torch.from_numpy(read_image(rec / "masks" / f"{v:02d}.png") > 127).to(device) for v in range(num_views)]
     return images, masks

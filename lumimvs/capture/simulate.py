@@ -111,6 +111,19 @@ def _model_patterns(model_dir: str | None, rig: Rig) -> tuple[np.ndarray, dict]:
     return W, meta
 
 
+def _load_pattern_file(path: str, n_leds: int) -> np.ndarray:
+    """The ``(m, n_leds)`` finite float matrix in a ``.npy`` file, or a ``LumimvsError`` naming it."""
+    try:
+        W = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
+        raise LumimvsError(f"{path}: not a readable .npy pattern matrix ({e})") from None
+    if W.ndim != 2 or W.shape[1] != n_leds or not np.issubdtype(W.dtype, np.number):
+        raise LumimvsError(f"{path}: expected a numeric matrix of shape (m, {n_leds}), got {W.dtype} {W.shape}")
+    if not np.all(np.isfinite(W)):
+        raise LumimvsError(f"{path}: the pattern matrix holds NaN or infinite values")
+    return W.astype(np.float64)
+
+
 def build_pattern_sets(cfg: SimulateConfig, rig: Rig) -> tuple[list[PatternSet], list[str], np.ndarray]:
     """Pattern sets, photo names and the ``(L, n_photos)`` LED-value matrix of all photos."""
     from lumimvs.model.patterns import split_patterns
@@ -124,9 +137,7 @@ def build_pattern_sets(cfg: SimulateConfig, rig: Rig) -> tuple[list[PatternSet],
             else:
                 if not cfg.pattern_file:
                     raise LumimvsError("pattern set 'matrix' needs a pattern file (.npy, shape (m, LEDs))")
-                W = np.load(cfg.pattern_file)
-                if W.ndim != 2 or W.shape[1] != rig.n_leds:
-                    raise LumimvsError(f"{cfg.pattern_file}: expected shape (m, {rig.n_leds}), got {W.shape}")
+                W = _load_pattern_file(cfg.pattern_file, rig.n_leds)
                 meta, prefix = {"file": str(cfg.pattern_file)}, "matrix"
             pos, neg, sp, sn = split_patterns(W)
             pos_names, neg_names, photos = [], [], []

@@ -1,15 +1,11 @@
-"""Photos -> per-pixel feature maps for the MVS: the learned transform, or a baseline image.
+"""Photos -> per-pixel feature maps for the MVS, by a registered method (``lumimvs.features.registry``).
 
-``method="features"`` (the paper): per view, the network's measurements are rebuilt from the pos/neg
-pattern photos per colour channel, the network runs on the object's pixels in memory-bounded
-batches, the per-channel features are concatenated (3 x 16 = 48-d for RGB), and a PCA over all
-pixels of all views reduces them to ``pca_components`` channels. ``"fullon"``: the full-on photo
-(grey). ``"albedo-normal"``: diffuse albedo + object-frame normal from photometric stereo with
-the six face photos (6 channels), reduced by the same PCA to ``pca_components`` channels: the
-MVS then sees as many channels as for the features (the three albedo channels of a one-colour
-object carry about one channel of information) and runs the 4-channel fast kernel (a 6-channel
-pass over the demo capture took 6.2 s, a 4-channel one 2.75 s; accuracy / completeness at 1 mm
-30.2 / 13.8 % with 6 channels, 29.4 / 13.9 % with 4).
+The method makes per-view feature vectors of the object's pixels (``features``: the learned
+transform, ``lumimvs.features.methods.learned``; ``fullon``, ``albedo-normal``, ``oracle``: a
+baseline image each, ``lumimvs.features.methods``); a PCA over all pixels of all views then reduces
+them to ``pca_components`` channels (always for the learned features, otherwise when the method has
+more channels: albedo-normal's 6 become 4, so that the MVS sees as many channels as for the
+features and runs the 4-channel fast kernel; docs/results.md compares 6 against 4).
 
 Output folder::
 
@@ -34,20 +30,19 @@ from tqdm import tqdm
 from lumimvs.capture.format import Capture, load_capture
 from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.features.pca import PCA, fit_pca
-from lumimvs.io.files import atomic_path, check_output_dir, write_json_atomic
+from lumimvs.features.registry import get_method, method_names
+from lumimvs.io.files import atomic_path, check_output_dir, load_npy, write_json_atomic
 from lumimvs.io.provenance import capture_identity, check_rerun
 from lumimvs.io.images import write_png
-
-METHODS = ("features", "fullon", "albedo-normal", "oracle")
-
 
 @dataclass
 class FeatureConfig:
     """How to turn a capture into feature maps."""
 
     method: str = "features"
-    """``features`` (learned transform + PCA), ``fullon`` or ``albedo-normal`` (baselines), or
-    ``oracle`` (view-invariant texture from a simulated capture's ground truth: the stereo's ceiling)."""
+    """A registered method (``lumimvs.features.registry``): ``features`` (learned transform + PCA),
+    ``fullon`` or ``albedo-normal`` (baselines), ``oracle`` (view-invariant texture from a simulated
+    capture's ground truth: the stereo's ceiling), or one registered by other code."""
     model: str | None = None
     """Model folder for ``features`` (``None`` / ``"default"``: the shipped model)."""
     pca_components: int = 4
@@ -73,8 +68,8 @@ class FeatureConfig:
         """``LumimvsError`` naming the field for a value the command line would refuse too."""
         from lumimvs.cli_types import BATCH, NON_NEGATIVE, PCA as PCA_RANGE, check_number
 
-        if self.method not in METHODS:
-            raise LumimvsError(f"unknown method {self.method!r}; use one of {', '.join(METHODS)}")
+        if self.method not in method_names():
+            raise LumimvsError(f"unknown method {self.method!r}; use one of {', '.join(method_names())}")
         check_number("FeatureConfig", "pca_components", self.pca_components, PCA_RANGE)
         check_number("FeatureConfig", "batch", self.batch, BATCH)
         check_number("FeatureConfig", "measurement_noise", self.measurement_noise, NON_NEGATIVE)
@@ -193,26 +188,6 @@ def _preview(path: Path, fmap: np.ndarray, mask: np.ndarray, lo: np.ndarray, hi:
     write_png(path, (img * 255 + 0.5).astype(np.uint8))
 
 
-def _photographed_model_check(capture, model) -> str | None:
-    """The weights checksum of ``model``; ``LumimvsError`` if the capture's ``model`` photos record
-    that they show the patterns of other weights (a capture simulated with an older model)."""
-    from lumimvs.model.network import load_model, read_model_card, resolve_model_dir
-
-    folder = resolve_model_dir(model)
-    card = read_model_card(folder)
-    if card.get("rig_fingerprint") not in (None, capture.rig.fingerprint()):
-        load_model(folder, rig=capture.rig)  # raises the rig mismatch, the error that explains
-    sha = card.get("weights_sha256")
-    if not capture.has_set("model"):
-        return sha
-    shown = capture.pattern_set("model").meta.get("weights_sha256")
-    if shown is not None and sha is not None and shown != sha:
-        raise LumimvsError(f"{capture.root / 'capture.json'}: its 'model' photos show the patterns of the model "
-                           f"with weights {shown[:12]} ({capture.pattern_set('model').meta.get('model', '?')}), not of "
-                           f"{folder} ({sha[:12]}); re-simulate the capture with this model or pass the one it was taken with")
-    return sha
-
-
 def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
         progress: bool = True) -> Path:
     """Write ``OUT/features/NN.npy`` for every view of the capture; returns ``OUT/features``.
@@ -225,7 +200,8 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
     capture = ScreenedCapture.of(load_capture(capture_dir))
     fdir, mdir = out / "features", out / "masks"
     done = fdir / "config.json"
-    model_sha = _photographed_model_check(capture, cfg.model) if cfg.method == "features" else None
+    method = get_method(cfg.method)
+    model_sha = method.model_sha(capture, cfg)
     made_from = {"capture": capture_identity(capture), "model_sha256": model_sha}
     if done.exists() and not overwrite:  # finished earlier (config.json is written last)
         same_model = lambda d: {**d, "model": d.get("model") or "default"}  # noqa: E731 (None is the shipped model)
@@ -235,48 +211,18 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
             old_from = {**made_from, "model_sha256": old["model_sha256"]}
         check_rerun(done, old_from, made_from, same_model(old.get("config", {})), same_model(cfg.to_dict()),
                     ("device", "batch"), later={"mask_saturated": False}, legacy_path=(old.get("capture"), str(capture.root)))
+        for v in range(capture.num_views):  # a map deleted or cut short since: refuse rather than hand it on
+            load_npy(fdir / f"{v:02d}.npy", ndim=3, mmap=True)
         return fdir
     V = capture.num_views
     masks = [view_mask(capture, v) for v in range(V)]
     saturated = [0] * V
     rng = np.random.default_rng(cfg.seed)
-    per_view: list[np.ndarray] = []
+    per_view = method.view_features(capture, cfg, masks, saturated, rng, progress)
     pca: PCA | None = None
-    if cfg.method == "features":
-        from lumimvs.model.network import load_model
-
-        device = resolve_device(cfg.device)
-        net = load_model(cfg.model, rig=capture.rig).to(device).eval()
-        if not capture.has_set("model"):
-            raise LumimvsError(f"{capture.root}: no 'model' pattern set to rebuild measurements from")
-        dim = capture.image.channels * net.config.out_dim()
-        if cfg.pca_components > dim:
-            raise LumimvsError(f"--pca {cfg.pca_components}: the features have {dim} channels "
-                               f"({capture.image.channels} x {net.config.out_dim()}); keep at most {dim}")
-        for v in tqdm(range(V), desc="features", unit="view", disable=not progress):
-            meas = capture.measurements(v, "model")
-            masks[v], saturated[v] = capture.take_saturated(v, masks[v], cfg.mask_saturated)
-            meas = meas[masks[v]]                                       # (N, C, m)
-            if cfg.measurement_noise > 0:
-                meas = meas * rng.normal(1.0, cfg.measurement_noise, size=meas.shape).astype(np.float32)
-            theta = capture.theta(v)
-            per_view.append(transform_measurements(net, meas, np.array([np.cos(theta), np.sin(theta)]), cfg.batch, device))
+    if method.always_pca or per_view[0].shape[1] > cfg.pca_components:
         pca = fit_pca(np.concatenate(per_view), cfg.pca_components, seed=cfg.seed)
         per_view = [pca.transform(f) for f in per_view]
-    else:
-        from lumimvs.baselines.albedo_normal import albedo_normal_image
-        from lumimvs.baselines.fullon import fullon_image
-        from lumimvs.baselines.oracle import oracle_image
-
-        image = {"fullon": lambda v: fullon_image(capture, v), "oracle": lambda v: oracle_image(capture, v),
-                 "albedo-normal": lambda v: albedo_normal_image(capture, v, masks[v])}[cfg.method]
-        for v in tqdm(range(V), desc=cfg.method, unit="view", disable=not progress):
-            img = image(v)
-            masks[v], saturated[v] = capture.take_saturated(v, masks[v], cfg.mask_saturated)
-            per_view.append(img[masks[v]])
-        if per_view[0].shape[1] > cfg.pca_components:
-            pca = fit_pca(np.concatenate(per_view), cfg.pca_components, seed=cfg.seed)
-            per_view = [pca.transform(f) for f in per_view]
     fdir.mkdir(parents=True, exist_ok=True)  # nothing is written before every photo has been read
     mdir.mkdir(parents=True, exist_ok=True)
     if pca is not None:

@@ -32,8 +32,11 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     extension (numpy, Pillow) write the right thing.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    except OSError as e:  # a place the checks before could not foresee (a read-only or virtual file system)
+        raise LumimvsError(f"{path}: cannot be written ({e.strerror or e})") from None
     os.close(fd)
     tmp_path = Path(tmp)
     os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual permissions
@@ -59,6 +62,23 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
 
 def write_json_atomic(path: str | Path, obj: Any) -> Path:
     return write_text_atomic(path, json.dumps(obj, indent=2) + "\n")
+
+
+def load_npy(path: str | Path, ndim: int | None = None, mmap: bool = False):
+    """A ``.npy`` array, or a ``LumimvsError`` naming the file when it is missing, truncated or not
+    a plain numeric array (of ``ndim`` dimensions); ``mmap`` reads only the header and checks the size."""
+    import numpy as np
+
+    path = Path(path)
+    try:
+        a = np.load(path, allow_pickle=False, mmap_mode="r" if mmap else None)
+    except FileNotFoundError:
+        raise LumimvsError(f"{path}: missing; rerun with --overwrite to recompute it") from None
+    except (OSError, ValueError, EOFError) as e:
+        raise LumimvsError(f"{path}: unreadable or truncated ({e}); rerun with --overwrite to recompute it") from None
+    if not np.issubdtype(a.dtype, np.number) or (ndim is not None and a.ndim != ndim):
+        raise LumimvsError(f"{path}: expected a numeric array of {ndim} dimensions, got {a.dtype} {a.shape}")
+    return a
 
 
 def read_json_document(path: str | Path, fmt: str, version: int, missing_hint: str = "") -> dict:

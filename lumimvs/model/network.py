@@ -126,16 +126,16 @@ class NetworkConfig:
         def bad(fld, problem):
             raise FormatError("<network config>", fld, problem)
 
-        def pos_int(fld, v, allow_zero=False):
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (0 if allow_zero else 1):
-                bad(fld, f"must be a {'non-negative' if allow_zero else 'positive'} integer, got {v!r}")
+        def pos_int(fld, v, allow_zero=False, most=1 << 16):  # the bound keeps a forged card from allocating terabytes
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not (0 if allow_zero else 1) <= v <= most:
+                bad(fld, f"must be a {'non-negative' if allow_zero else 'positive'} integer up to {most}, got {v!r}")
 
         if self.branch not in BRANCHES:
             bad("branch", f"must be one of {BRANCHES}, got {self.branch!r}")
         if (self.n_leds is None) == (self.raw_inputs is None):
             bad("n_leds", "give exactly one of n_leds (pattern mode) and raw_inputs (raw-input mode)")
         if self.n_leds is not None:
-            pos_int("n_leds", self.n_leds)
+            pos_int("n_leds", self.n_leds, most=1 << 22)
             for fld, present in (("m_sensitive", self.has_sensitive), ("m_insensitive", self.has_insensitive)):
                 v = getattr(self, fld)
                 pos_int(fld, v, allow_zero=True)
