@@ -1,0 +1,1 @@
+"""The built-in feature methods, one module each (``lumimvs.features.registry.BUILTIN`` lists them)."""

@@ -1,0 +1,71 @@
+"""``features``: the paper's learned transform of the pattern photos, reduced by PCA.
+
+Per view, the network's measurements are rebuilt from the pos/neg pattern photos per colour
+channel, the network runs on the object's pixels in memory-bounded batches, and the per-channel
+features are concatenated (3 x 16 = 48-d for RGB); ``lumimvs.features.transform`` then fits one
+PCA over all pixels of all views.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from tqdm import tqdm
+
+from lumimvs.errors import LumimvsError
+from lumimvs.features.registry import VIEW_INVARIANT_MEAN_SIGMA, FeatureMethod, register
+from lumimvs.features.transform import resolve_device, transform_measurements
+
+
+def photographed_model_sha(capture, model) -> str | None:
+    """The weights checksum of ``model``; ``LumimvsError`` if the capture's ``model`` photos record
+    that they show the patterns of other weights (a capture simulated with an older model)."""
+    from lumimvs.model.network import load_model, read_model_card, resolve_model_dir
+
+    folder = resolve_model_dir(model)
+    card = read_model_card(folder)
+    if card.get("rig_fingerprint") not in (None, capture.rig.fingerprint()):
+        load_model(folder, rig=capture.rig)  # raises the rig mismatch, the error that explains
+    sha = card.get("weights_sha256")
+    if not capture.has_set("model"):
+        return sha
+    shown = capture.pattern_set("model").meta.get("weights_sha256")
+    if shown is not None and sha is not None and shown != sha:
+        raise LumimvsError(f"{capture.root / 'capture.json'}: its 'model' photos show the patterns of the model "
+                           f"with weights {shown[:12]} ({capture.pattern_set('model').meta.get('model', '?')}), not of "
+                           f"{folder} ({sha[:12]}); re-simulate the capture with this model or pass the one it was taken with")
+    return sha
+
+
+@register
+class Learned(FeatureMethod):
+    """The learned photometric features (the same in every view by training)."""
+
+    name = "features"
+    mean_sigma = VIEW_INVARIANT_MEAN_SIGMA
+    uses_model = True
+    always_pca = True
+
+    def model_sha(self, capture, cfg):
+        return photographed_model_sha(capture, cfg.model)
+
+    def view_features(self, capture, cfg, masks, saturated, rng, progress):
+        from lumimvs.model.network import load_model
+
+        device = resolve_device(cfg.device)
+        net = load_model(cfg.model, rig=capture.rig).to(device).eval()
+        if not capture.has_set("model"):
+            raise LumimvsError(f"{capture.root}: no 'model' pattern set to rebuild measurements from")
+        dim = capture.image.channels * net.config.out_dim()
+        if cfg.pca_components > dim:
+            raise LumimvsError(f"--pca {cfg.pca_components}: the features have {dim} channels "
+                               f"({capture.image.channels} x {net.config.out_dim()}); keep at most {dim}")
+        out = []
+        for v in tqdm(range(capture.num_views), desc=self.name, unit="view", disable=not progress):
+            meas = capture.measurements(v, "model")
+            masks[v], saturated[v] = capture.take_saturated(v, masks[v], cfg.mask_saturated)
+            meas = meas[masks[v]]                                       # (N, C, m)
+            if cfg.measurement_noise > 0:
+                meas = meas * rng.normal(1.0, cfg.measurement_noise, size=meas.shape).astype(np.float32)
+            theta = capture.theta(v)
+            out.append(transform_measurements(net, meas, np.array([np.cos(theta), np.sin(theta)]), cfg.batch, device))
+        return out
