@@ -169,15 +169,12 @@ def with_working_volume(pm: PatchMatchConfig, rig) -> PatchMatchConfig:
 
 
 def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
-        progress: bool = True, make_features=None) -> Path:
-    """Reconstruct a capture into ``out_dir``; returns the path of ``points.ply``.
-
-    ``make_features``: what writes ``REC/features`` and ``REC/masks`` (the signature of
-    ``lumimvs.features.transform.run``, the default); ``lumimvs.adapt`` passes its adapted network's."""
+        progress: bool = True) -> Path:
+    """Reconstruct a capture into ``out_dir``; returns the path of ``points.ply``."""
     rec = check_output_dir(out_dir)
     cfg.features.validate()
     capture = load_capture(capture_dir)
-    (make_features or run_features)(cfg.features, capture_dir, rec, overwrite=overwrite, progress=progress)
+    run_features(cfg.features, capture_dir, rec, overwrite=overwrite, progress=progress)  # REC/features, REC/masks
     V = capture.num_views
     if V < 2:
         raise LumimvsError(f"{capture.root}: a reconstruction needs at least two views, the capture has {V}")
