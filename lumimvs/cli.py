@@ -16,6 +16,7 @@ import numpy as np
 from lumimvs import __version__
 from lumimvs.cli_types import OUT_DIR, OUT_FILE, SCALE, VIEWS
 from lumimvs.errors import LumimvsError
+from lumimvs.features.registry import MethodChoice
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -99,8 +100,8 @@ def rig_plot(spec, out, overwrite):
 @click.option("--scene", default="glossy-blob", show_default=True, help="Built-in scene (lumimvs simulate --list-scenes).")
 @click.option("--scale", type=SCALE, default=0.125, show_default=True, help="Camera scale in (0, 1] (0.125: 512 x 375).")
 @click.option("--views", type=VIEWS, default=None, help="Turntable views (default: the rig's, 24).")
-@click.option("--method", "methods", multiple=True, type=click.Choice(["features", "fullon", "albedo-normal"]),
-              help="Methods to run (repeatable; default all three).")
+@click.option("--method", "methods", multiple=True, type=MethodChoice(),
+              help="Methods to run (repeatable; default features, fullon, albedo-normal).")
 @click.option("--model", default="default", show_default=True, help="Model folder (default: the shipped model).")
 @click.option("--overwrite", is_flag=True, help="Recompute everything (default: resume finished work).")
 def demo(out, scene, scale, views, methods, model, overwrite):

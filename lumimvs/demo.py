@@ -27,7 +27,7 @@ from lumimvs.errors import LumimvsError
 from lumimvs.io.files import write_json_atomic, write_text_atomic
 
 METHODS = ("features", "fullon", "albedo-normal")
-FEATURE_METHODS = METHODS + ("oracle",)
+"""The methods the demo runs by default (any registered one may be asked for: lumimvs.features.registry)."""
 
 
 @dataclass
@@ -41,7 +41,8 @@ class DemoConfig:
     views: int | None = None
     """Turntable views (None: the rig's, 24 for the paper rig)."""
     methods: tuple[str, ...] = METHODS
-    """Reconstruction methods: the learned ``features`` and the ``fullon`` / ``albedo-normal`` baselines."""
+    """Reconstruction methods: the learned ``features`` and the ``fullon`` / ``albedo-normal`` baselines
+    (or any registered method)."""
     model: str = "default"
     """Model whose patterns are photographed and whose features are matched."""
     taus: tuple[float, ...] = (0.5, 1.0, 2.0)
@@ -72,6 +73,7 @@ class DemoConfig:
 
 
 def _reconstruct_config(cfg: DemoConfig, method: str):
+    from lumimvs.features.registry import get_method
     from lumimvs.features.transform import FeatureConfig
     from lumimvs.mvs.patchmatch import PatchMatchConfig
     from lumimvs.pipeline import ReconstructConfig
@@ -81,8 +83,9 @@ def _reconstruct_config(cfg: DemoConfig, method: str):
         pm["window_radius"] = cfg.window_radius
     if cfg.num_iterations is not None:
         pm["num_iterations"] = cfg.num_iterations
-    noise = cfg.measurement_noise if method == "features" else 0.0
-    return ReconstructConfig(features=FeatureConfig(method=method, model=cfg.model if method == "features" else None,
+    learned = get_method(method).uses_model
+    noise = cfg.measurement_noise if learned else 0.0
+    return ReconstructConfig(features=FeatureConfig(method=method, model=cfg.model if learned else None,
                                                     measurement_noise=noise),
                              patchmatch=PatchMatchConfig(**pm))
 
@@ -105,12 +108,12 @@ def run_scene(cfg: DemoConfig, capture_dir: Path, rec_root: Path, progress: bool
     "n_points": n, "points": path, "seconds": s}}`` (fractions per tau of ``cfg.taus``).
     """
     from lumimvs.evaluate.against_gt import evaluate_reconstruction
+    from lumimvs.features.registry import get_method
     from lumimvs.pipeline import run as reconstruct
 
     out = {}
     for method in cfg.methods:
-        if method not in FEATURE_METHODS:  # the demo runs METHODS; the benchmarks may add the oracle
-            raise LumimvsError(f"unknown method {method!r}; use one of {', '.join(FEATURE_METHODS)}")
+        get_method(method)  # an unknown name fails before any work
         rec = rec_root / (method + suffix)
         t0 = time.perf_counter()
         ply = reconstruct(_reconstruct_config(cfg, method), capture_dir, rec, overwrite=overwrite, progress=progress)
@@ -250,7 +253,7 @@ def draw_clouds(capture_dir: Path, results: dict, out: Path, tau: float = 1.0, v
     from lumimvs.evaluate.against_gt import ground_truth
     from lumimvs.io.files import atomic_path
     from lumimvs.io.ply import read_ply, read_points_ply
-    from lumimvs.pipeline import cams_from_object
+    from lumimvs.mvs.geometry import cams_from_object
 
     cap = load_capture(capture_dir)
     T = cams_from_object(cap)[view]

@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from lumimvs.capture.format import load_capture
 from lumimvs.errors import LumimvsError
+from lumimvs.features.registry import get_method
 from lumimvs.features.transform import FeatureConfig, resolve_device
 from lumimvs.features.transform import run as run_features
 from lumimvs.io.files import check_output_dir, load_npy, write_json_atomic
@@ -34,9 +35,9 @@ from lumimvs.io.provenance import check_rerun
 from lumimvs.io.images import read_image
 from lumimvs.io.ply import write_points_ply
 from lumimvs.mvs.fusion import FusionConfig, fuse
+from lumimvs.mvs.geometry import cams_from_object
 from lumimvs.mvs.maps import read_maps, write_maps
 from lumimvs.mvs.patchmatch import PatchMatchConfig, run_patchmatch, select_source_views
-from lumimvs.rig.turntable import rotation_z
 
 
 @dataclass
@@ -55,29 +56,13 @@ class ReconstructConfig:
                 "fusion": dataclasses.asdict(self.fusion)}
 
 
-LEARNED_FEATURES_MEAN_SIGMA = 0.5
-"""``PatchMatchConfig.mean_sigma`` for learned features (the sweep on the glossy-blob capture is in
-its docstring and in docs/results.md)."""
-
-
 def resolve_patchmatch(pm: PatchMatchConfig, method: str) -> PatchMatchConfig:
-    """``pm`` with ``mean_sigma=None`` resolved for the feature ``method``: the window-mean term for
-    learned features and the oracle (the same in every view by construction), NCC only for photos
-    (fullon, albedo-normal), whose values change with the view."""
+    """``pm`` with ``mean_sigma=None`` resolved for the feature ``method``: the window-mean term the
+    method declares (``FeatureMethod.mean_sigma``: on for images that are the same in every view,
+    off for photos, whose values change with the view)."""
     if pm.mean_sigma is not None:
         return pm
-    learned = method in ("features", "oracle")
-    return dataclasses.replace(pm, mean_sigma=LEARNED_FEATURES_MEAN_SIGMA if learned else 0.0)
-
-
-def cams_from_object(capture) -> list[np.ndarray]:
-    """Per capture view the ``(4, 4)`` object -> camera transform (the turntable turns the object)."""
-    out = []
-    for v in range(capture.num_views):
-        T = np.eye(4)
-        T[:3, :3] = rotation_z(capture.theta(v))
-        out.append(capture.rig.camera.cam_from_world @ T)
-    return out
+    return dataclasses.replace(pm, mean_sigma=get_method(method).mean_sigma)
 
 
 def _colour_images(capture, rec: Path) -> list[np.ndarray]:

@@ -13,6 +13,7 @@ import numpy as np
 
 from lumimvs.capture.format import Capture
 from lumimvs.errors import FormatError
+from lumimvs.mvs.geometry import cams_from_object
 
 PERIOD_MM = 4.0
 """Length over which the oracle's first three channels change by 1 radian (6.3 pixels at the demo's 0.64 mm)."""
@@ -20,8 +21,6 @@ PERIOD_MM = 4.0
 
 def object_points(capture: Capture, view: int) -> tuple[np.ndarray, np.ndarray]:
     """``(points (H, W, 3), mask (H, W))``: the true object-frame point of every pixel of ``view``."""
-    from lumimvs.pipeline import cams_from_object
-
     gt = capture.root / "gt" / "views" / f"{view:02d}"
     for f in ("depth.npy", "mask.npy"):
         if not (gt / f).is_file():

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE
+from lumimvs.features.registry import MethodChoice
 
 
 def register(cli: click.Group) -> None:
@@ -18,7 +19,8 @@ def register(cli: click.Group) -> None:
 @click.command()
 @click.argument("capture", type=click.Path(path_type=Path))
 @click.option("--out", type=OUT_DIR, required=True, help="Reconstruction folder.")
-@click.option("--method", type=click.Choice(["features", "fullon", "albedo-normal", "oracle"]), default="features", show_default=True)
+@click.option("--method", type=MethodChoice(), default="features", show_default=True,
+              help="Feature method (lumimvs.features.registry).")
 @click.option("--model", default=None, help="Model folder (features method).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--window-radius", type=click.IntRange(0, 32), default=None, help="PatchMatch window radius (COLMAP default 5).")

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from lumimvs.cli_types import BATCH, OUT_DIR, PCA
+from lumimvs.features.registry import MethodChoice
 
 
 def register(cli: click.Group) -> None:
@@ -17,7 +18,8 @@ def register(cli: click.Group) -> None:
 @click.command()
 @click.argument("capture", type=click.Path(path_type=Path))
 @click.option("--out", type=OUT_DIR, required=True, help="Reconstruction folder (features/ goes inside).")
-@click.option("--method", type=click.Choice(["features", "fullon", "albedo-normal", "oracle"]), default="features", show_default=True)
+@click.option("--method", type=MethodChoice(), default="features", show_default=True,
+              help="Feature method (lumimvs.features.registry).")
 @click.option("--model", default=None, help="Model folder (features method).")
 @click.option("--pca", "pca_components", type=PCA, default=4, show_default=True, help="PCA channels kept.")
 @click.option("--batch", type=BATCH, default=16384, show_default=True, help="Pixels per network pass.")

@@ -38,7 +38,7 @@ import numba as nb
 import numpy as np
 
 from lumimvs.errors import LumimvsError
-from lumimvs.mvs.patchmatch import select_source_views
+from lumimvs.mvs.geometry import select_source_views
 
 
 @dataclass
