@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from lumimvs.capture.format import Capture, load_capture
 from lumimvs.errors import FormatError, LumimvsError

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import torch
 
+from lumimvs.mvs import cost_torch
 from lumimvs.mvs import patchmatch as pm
 from lumimvs.mvs.reference import (
     reference_multiview_cost,
@@ -13,7 +14,7 @@ from lumimvs.mvs.reference import (
 def _setup(rng, plane_rig, C, dtype, config):
     K, cams, W, H = plane_rig
     images = [torch.from_numpy(rng.uniform(0, 1, (C, H, W))).to(dtype) for _ in cams]
-    ctx = pm._Context(images, K, cams, 0, [1, 2, 3, 4], config)
+    ctx = pm.PatchContext(images, K, cams, 0, [1, 2, 3, 4], config)
     rels = [pm.relative_pose(cams[0], cams[s]) for s in (1, 2, 3, 4)]
     return K, cams, W, H, images, ctx, rels
 
@@ -34,7 +35,7 @@ def test_fast_cost_equals_reference(rng, plane_rig, C, dtype, tol):
     y = rng.integers(0, H, n)
     x = rng.integers(0, W, n)
     d, nn = _random_hyp(rng, K, y, x, n)
-    fast = pm.source_costs(ctx, torch.from_numpy(y), torch.from_numpy(x), torch.from_numpy(d).to(dtype),
+    fast = cost_torch.source_costs(ctx, torch.from_numpy(y), torch.from_numpy(x), torch.from_numpy(d).to(dtype),
                            torch.from_numpy(nn).to(dtype)).double().numpy()
     ref_img = images[0].double().numpy()
     for q in range(n):
@@ -52,7 +53,7 @@ def test_window_step_and_sigma(rng, plane_rig):
     K, _, _, _, images, ctx, rels = _setup(rng, plane_rig, 2, torch.float64, cfg)
     y, x = np.array([0, 10, 47]), np.array([0, 30, 63])
     d, nn = _random_hyp(rng, K, y, x, 3)
-    fast = pm.source_costs(ctx, torch.from_numpy(y), torch.from_numpy(x), torch.from_numpy(d),
+    fast = cost_torch.source_costs(ctx, torch.from_numpy(y), torch.from_numpy(x), torch.from_numpy(d),
                            torch.from_numpy(nn)).numpy()
     for q in range(3):
         for s in range(4):
@@ -67,7 +68,7 @@ def test_multiview_and_geometric_cost(rng, plane_rig):
     K, cams, W, H = plane_rig
     images = [torch.from_numpy(rng.uniform(0, 1, (3, H, W))) for _ in cams]
     depths = [torch.from_numpy(rng.uniform(480, 520, (H, W))) for _ in cams]
-    ctx = pm._Context(images, K, cams, 0, [1, 2, 3, 4], cfg, source_depths=depths)
+    ctx = pm.PatchContext(images, K, cams, 0, [1, 2, 3, 4], cfg, source_depths=depths)
     rels = [pm.relative_pose(cams[0], cams[s]) for s in (1, 2, 3, 4)]
     y, x = rng.integers(5, H - 5, 10), rng.integers(5, W - 5, 10)
     d, nn = _random_hyp(rng, K, y, x, 10)
@@ -91,7 +92,7 @@ def test_propagation_step_equals_reference(rng, plane_rig, color, view_selection
     images = [torch.from_numpy(rng.uniform(0, 1, (4, H, W))) for _ in cams]
     mask = torch.from_numpy(rng.uniform(size=(H, W)) > 0.1)
     masks = [mask] + [torch.ones(H, W, dtype=torch.bool)] * 4
-    ctx = pm._Context(images, K, cams, 0, [1, 2, 3, 4], cfg, masks=masks)
+    ctx = pm.PatchContext(images, K, cams, 0, [1, 2, 3, 4], cfg, masks=masks)
     gen = torch.Generator().manual_seed(3)
     depth, normal = pm.random_init(ctx, gen)
     depth[0, 3] = 0  # a neighbour without a hypothesis
@@ -130,7 +131,7 @@ def test_mean_term_sees_what_ncc_cannot(backend):
     costs = {}
     for sigma in (0.0, 0.5):
         cfg = pm.PatchMatchConfig(depth_min=300, depth_max=800, mean_sigma=sigma, backend=backend)
-        costs[sigma] = pm.hypothesis_costs(pm._Context(images, K, cams, 0, [1], cfg), y, x, depth, normal)
+        costs[sigma] = pm.hypothesis_costs(pm.PatchContext(images, K, cams, 0, [1], cfg), y, x, depth, normal)
     assert torch.all(costs[0.0].abs() < 1e-6), costs[0.0]  # NCC: blind
     c = costs[0.5]
     assert c[1] < 1e-6 and c[0] > 0.03 and c[2] > 0.03, c

@@ -9,6 +9,7 @@ from mvs_scenes import plane_scene
 
 from lumimvs.errors import LumimvsError
 from lumimvs.mvs import PatchMatchConfig, run_patchmatch
+from lumimvs.mvs import cost_torch
 from lumimvs.mvs import kernels as kn
 from lumimvs.mvs import patchmatch as pm
 from lumimvs.mvs.reference import reference_multiview_cost, reference_source_cost
@@ -22,7 +23,7 @@ def _scene(rng, plane_rig, C, dtype, config, with_masks=True, with_depths=True):
     if depths is not None:
         for d in depths:
             d[rng.uniform(size=(H, W)) < 0.1] = 0  # sources without an estimate
-    ctx = pm._Context(images, K, cams, 0, [1, 2, 3, 4], config, masks=masks, source_depths=depths)
+    ctx = pm.PatchContext(images, K, cams, 0, [1, 2, 3, 4], config, masks=masks, source_depths=depths)
     rels = [pm.relative_pose(cams[0], cams[s]) for s in (1, 2, 3, 4)]
     return K, W, H, images, masks, depths, ctx, rels
 
@@ -50,8 +51,8 @@ def test_numba_source_costs_equal_torch_and_reference(rng, plane_rig, C, dtype, 
     cfg = PatchMatchConfig(window_radius=3, depth_min=300, depth_max=700, mean_sigma=mean_sigma)
     K, W, H, images, masks, depths, ctx, rels = _scene(rng, plane_rig, C, dtype, cfg)
     y, x, d, nn = _hypotheses(rng, W, H, 60, dtype)
-    c_t, ct_t, fb_t = pm.source_costs(ctx, y, x, d, nn, with_details=True)
-    c_n, ct_n, fb_n = kn.source_costs_details(ctx.kernel_inputs, y, x, d, nn)
+    c_t, ct_t, fb_t = cost_torch.source_costs(ctx, y, x, d, nn, with_details=True)
+    c_n, ct_n, fb_n = kn.source_costs_details(ctx.backend.inputs, y, x, d, nn)
     assert c_n.dtype == dtype and c_n.shape == (4, 60)
     assert torch.allclose(c_n.double(), c_t.double(), atol=tol, rtol=0)
     assert torch.allclose(ct_n.double(), ct_t.double(), atol=tol, rtol=0)
@@ -62,8 +63,8 @@ def test_numba_source_costs_equal_torch_and_reference(rng, plane_rig, C, dtype, 
     assert (c_n == pm.MAX_COST).float().mean() > 0.1 and (c_n < (1.5 if mean_sigma == 0 else 2.0)).float().mean() > 0.3
     assert torch.isinf(fb_n).any() and fin.any()
     if mean_sigma > 0:  # the mean term is there: the costs exceed NCC's where the windows' means differ
-        plain = kn.source_costs_details(pm._Context(images, K, plane_rig[1], 0, [1, 2, 3, 4], PatchMatchConfig(
-            window_radius=3, depth_min=300, depth_max=700, mean_sigma=0), masks=masks, source_depths=depths).kernel_inputs, y, x, d, nn)[0]
+        plain = kn.source_costs_details(pm.PatchContext(images, K, plane_rig[1], 0, [1, 2, 3, 4], PatchMatchConfig(
+            window_radius=3, depth_min=300, depth_max=700, mean_sigma=0), masks=masks, source_depths=depths).backend.inputs, y, x, d, nn)[0]
         vis = c_n < pm.MAX_COST
         assert (c_n[vis] >= plain[vis] - tol).all() and (c_n[vis] - plain[vis]).mean() > 0.05
     ref = images[0].double().numpy()
@@ -84,17 +85,17 @@ def test_numba_multiview_costs(rng, plane_rig, geometric, top_k, truncation):
     K, W, H, images, masks, depths, ctx, rels = _scene(rng, plane_rig, 3, torch.float64, cfg,
                                                        with_depths=geometric)
     y, x, d, nn = _hypotheses(rng, W, H, 30, torch.float64)
-    fast = kn.hypothesis_costs(ctx.kernel_inputs, y, x, d, nn)
-    ctx_t = pm._Context([im for im in images], K, plane_rig[1], 0, [1, 2, 3, 4],
+    fast = kn.hypothesis_costs(ctx.backend.inputs, y, x, d, nn)
+    ctx_t = pm.PatchContext([im for im in images], K, plane_rig[1], 0, [1, 2, 3, 4],
                         dataclasses.replace(cfg, backend="torch"),
                         masks=masks, source_depths=depths)
-    assert ctx.use_numba and not ctx_t.use_numba
+    assert ctx.backend.name == "numba" and ctx_t.backend.name == "torch"
     slow = pm.hypothesis_costs(ctx_t, y, x, d, nn)
     assert torch.allclose(fast, slow, atol=1e-9, rtol=0)
     if truncation is not None:  # the clamp changes some costs, and bounds the photometric part
-        plain = kn.hypothesis_costs(pm._Context([im for im in images], K, plane_rig[1], 0, [1, 2, 3, 4],
+        plain = kn.hypothesis_costs(pm.PatchContext([im for im in images], K, plane_rig[1], 0, [1, 2, 3, 4],
                                                 dataclasses.replace(cfg, cost_truncation=None), masks=masks,
-                                                source_depths=depths).kernel_inputs, y, x, d, nn)
+                                                source_depths=depths).backend.inputs, y, x, d, nn)
         assert (fast < plain - 1e-6).any() and (fast <= plain + 1e-12).all()
         if not geometric:
             assert (fast <= truncation + 1e-12).all()
@@ -109,7 +110,7 @@ def test_numba_multiview_costs(rng, plane_rig, geometric, top_k, truncation):
     D, N = torch.stack([d, d * 1.01]), torch.stack([nn, nn])
     active = torch.ones(2, 30, dtype=torch.bool)
     active[1, ::3] = False
-    both = kn.hypothesis_costs(ctx.kernel_inputs, y, x, D, N, active)
+    both = kn.hypothesis_costs(ctx.backend.inputs, y, x, D, N, active)
     assert torch.allclose(both[0], fast) and torch.isinf(both[1, ::3]).all()
     assert torch.allclose(both[1][active[1]], pm.hypothesis_costs(ctx_t, y, x, D[1], N[1])[active[1]])
 
