@@ -16,7 +16,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from lumimvs.errors import FormatError
-from lumimvs.evaluate.geometry import (_points, evaluate_points, metrics_from_distances, sample_mesh_surface, write_error_ply,
+from lumimvs.evaluate.geometry import (as_points, evaluate_points, metrics_from_distances, sample_mesh_surface, write_error_ply,
                                        write_histogram)
 from lumimvs.io.files import OutputExistsError, check_output_dir, write_json_atomic
 from lumimvs.io.provenance import file_sha256, folder_identity
@@ -98,7 +98,7 @@ def evaluate_reconstruction(points_ply: str | Path, capture_dir: str | Path, tau
     Accuracy and completeness are exact for taus up to 6 mm (``GroundTruth.distances``)."""
     if out_dir is not None:
         check_outputs(out_dir, overwrite)
-    xyz = _points(read_points_ply(points_ply)[0], f"{points_ply}")
+    xyz = as_points(read_points_ply(points_ply)[0], f"{points_ply}")
     g = ground_truth(capture_dir)
     d_rec = g.distances(xyz)
     d_gt, _ = cKDTree(xyz).query(g.visible)

@@ -22,7 +22,8 @@ from lumimvs.errors import LumimvsError
 from lumimvs.io.files import atomic_path
 
 
-def _points(a, what: str) -> np.ndarray:
+def as_points(a, what: str) -> np.ndarray:
+    """``a`` as a finite, non-empty ``(N, 3)`` float64 array; ``LumimvsError`` naming ``what`` otherwise."""
     a = np.asarray(a, np.float64)
     if a.ndim != 2 or a.shape[1] != 3:
         raise LumimvsError(f"evaluate: {what} must be an (N, 3) array, got shape {a.shape}")
@@ -61,8 +62,8 @@ def point_distances(points, gt_points, gt_visible=None, gt_surface=None) -> tupl
     ``d_rec`` is measured to ``gt_surface`` if given, else to ``gt_points``; ``d_gt`` from the
     (visible) ``gt_points`` to the reconstruction.
     """
-    P = _points(points, "the reconstruction")
-    G = _points(gt_points, "the ground-truth samples")
+    P = as_points(points, "the reconstruction")
+    G = as_points(gt_points, "the ground-truth samples")
     if gt_visible is not None:
         vis = np.asarray(gt_visible, bool).reshape(-1)
         if len(vis) != len(G):
@@ -72,12 +73,13 @@ def point_distances(points, gt_points, gt_visible=None, gt_surface=None) -> tupl
             raise LumimvsError("evaluate: no ground-truth sample is visible")
     else:
         Gv = G
-    d_rec, _ = cKDTree(G if gt_surface is None else _points(gt_surface, "the ground-truth surface")).query(P, k=1)
+    d_rec, _ = cKDTree(G if gt_surface is None else as_points(gt_surface, "the ground-truth surface")).query(P, k=1)
     d_gt, _ = cKDTree(P).query(Gv, k=1)
     return d_rec, d_gt
 
 
-def _taus(taus) -> tuple[bool, list[float]]:
+def check_taus(taus) -> tuple[bool, list[float]]:
+    """``(was a scalar, the positive thresholds as a list)``; ``LumimvsError`` for a threshold <= 0."""
     scalar = np.isscalar(taus)
     tl = [float(taus)] if scalar else [float(t) for t in taus]
     if not tl or any(t <= 0 for t in tl):
@@ -85,9 +87,12 @@ def _taus(taus) -> tuple[bool, list[float]]:
     return scalar, tl
 
 
+_taus = check_taus  # the name evaluate/mesh_metrics.py imports for now
+
+
 def metrics_from_distances(d_rec: np.ndarray, d_gt: np.ndarray, taus: float | Sequence[float] = 1.0) -> dict:
     """The metrics of ``evaluate_points`` from the distances of ``point_distances``."""
-    scalar, tl = _taus(taus)
+    scalar, tl = check_taus(taus)
     acc = [float(np.mean(d_rec <= t)) for t in tl]
     comp = [float(np.mean(d_gt <= t)) for t in tl]
     f = [0.0 if a + c == 0 else 2 * a * c / (a + c) for a, c in zip(acc, comp)]
@@ -116,7 +121,7 @@ def evaluate_points(points, gt_points, taus: float | Sequence[float] = 1.0, gt_v
     "n_gt", "mean_dist_rec_to_gt", "mean_dist_gt_to_rec", "chamfer", "median_dist_rec_to_gt"}``;
     with a single (scalar) ``tau`` the per-tau entries are scalars.
     """
-    _taus(taus)  # bad taus fail before any tree is built
+    check_taus(taus)  # bad taus fail before any tree is built
     return metrics_from_distances(*point_distances(points, gt_points, gt_visible, gt_surface), taus)
 
 
@@ -134,9 +139,9 @@ def write_error_ply(path: str | Path, points, gt_points=None, tau: float = 1.0, 
     (``distances``, the ``d_rec`` of ``point_distances``, or measured to ``gt_points``)."""
     from lumimvs.io.ply import write_points_ply
 
-    P = _points(points, "the reconstruction")
+    P = as_points(points, "the reconstruction")
     if distances is None:
-        d, _ = cKDTree(_points(gt_points, "the ground-truth samples")).query(P, k=1)
+        d, _ = cKDTree(as_points(gt_points, "the ground-truth samples")).query(P, k=1)
     else:
         d = np.asarray(distances, np.float64)
         if d.shape != (len(P),):

@@ -17,8 +17,9 @@ the small layers run at memory speed. ``FeatureInference`` evaluates the same fu
 * with several CPU threads, whole chunks per thread (single-threaded GEMMs, a shared queue of
   chunks) instead of every GEMM split across the threads.
 
-It is a snapshot of the network's weights when it is built (``FeatureNet.fast_features`` keeps one
-and rebuilds it when a weight changes). Results equal the plain forward up to float rounding
+It reads the network's layers through ``FeatureNet.mlp_layers`` (the architecture is defined in
+``lumimvs.model.network`` only) and is a snapshot of the network's weights when it is built
+(``FeatureNet.fast_features`` builds one per call). Results equal the plain forward up to float rounding
 (the tests compare both to 1e-5); no autograd graph is recorded.
 """
 
@@ -30,15 +31,10 @@ from concurrent.futures import ThreadPoolExecutor
 import torch
 from torch import nn
 
-from lumimvs.model.network import _NORM_EPS, FeatureNet
 
 DEFAULT_BATCH = 1024
 """Rows per chunk: 1024 x 1024 floats = 4 MB per widest activation, in L2 + L3 (measured on the
 2-core Xeon of this project, one thread: 256-2048 within 5 % of each other, 16 K about 25 % slower)."""
-
-
-def _linears(seq: nn.Sequential) -> list[nn.Linear]:
-    return [m for m in seq if isinstance(m, nn.Linear)]
 
 
 class _Chain:
@@ -48,16 +44,16 @@ class _Chain:
     columns (possibly none).
     """
 
-    def __init__(self, layers: list[nn.Linear], n_main: int, slope: float, act_last: bool,
-                 main_scale: float = 1.0):
+    def __init__(self, mlp, n_main: int, main_scale: float = 1.0):
+        layers = mlp.linears  # a ``lumimvs.model.network.MLPLayers``
         w0 = layers[0].weight.detach()
         self.w0_main_t = (w0[:, :n_main] * main_scale).t().contiguous()
         self.w0_view_t = w0[:, n_main:].t().contiguous() if w0.shape[1] > n_main else None
         self.b0 = layers[0].bias.detach().clone()
         self.rest = [(l.weight.detach().t().contiguous(), l.bias.detach().clone()) for l in layers[1:]]
         self.widths = [w0.shape[0]] + [w.shape[1] for w, _ in self.rest]
-        self.slope = slope
-        self.act_last = act_last
+        self.slope = mlp.slope
+        self.act_last = mlp.act_last
 
     def run(self, x: torch.Tensor, view: torch.Tensor | None, bufs: list[torch.Tensor],
             out: torch.Tensor | None = None) -> torch.Tensor:
@@ -87,9 +83,9 @@ class _Chain:
             self._b0 = torch.addmv(self.b0, self.w0_view_t.t(), view)
 
 
-def _normalize_(x: torch.Tensor) -> torch.Tensor:
+def _normalize_(x: torch.Tensor, eps: float) -> torch.Tensor:
     """``F.normalize(x, dim=-1, eps)`` in place: ``x / max(||x||, eps)``."""
-    return x.div_(torch.linalg.vector_norm(x, dim=-1, keepdim=True).clamp_min_(_NORM_EPS))
+    return x.div_(torch.linalg.vector_norm(x, dim=-1, keepdim=True).clamp_min_(eps))
 
 
 class FeatureInference:
@@ -108,7 +104,7 @@ class FeatureInference:
             whole process (restored afterwards).
     """
 
-    def __init__(self, net: FeatureNet, batch: int = DEFAULT_BATCH, branch: str | None = None,
+    def __init__(self, net: nn.Module, batch: int = DEFAULT_BATCH, branch: str | None = None,
                  workers: int | None = None):
         if batch < 1:
             raise ValueError(f"batch must be positive, got {batch}")
@@ -116,7 +112,8 @@ class FeatureInference:
             raise ValueError(f"workers must be positive, got {workers}")
         c = net.config
         self.config = c
-        self.branch = net._resolve_branch(branch)
+        self.branch = net.resolve_branch(branch)
+        self.eps = net.norm_eps
         self.batch = batch
         self.want_s = self.branch in ("both", "sensitive")
         self.want_i = self.branch in ("both", "insensitive")
@@ -124,21 +121,20 @@ class FeatureInference:
         p = next(net.parameters())
         self.device, self.dtype = p.device, p.dtype
         self.workers = workers
-        slope = c.leaky_slope
         m_s = c.raw_inputs if c.raw_mode else c.m_sensitive
         m_i = c.raw_inputs if c.raw_mode else c.m_insensitive
         self.m_s, self.m_i = m_s, m_i
+        layers = net.mlp_layers()
         with torch.no_grad():
             # the sensitive MLP sees cat(meas * scale, view): the scale moves into W_0's columns
-            self.sens = _Chain(_linears(net.sensitive_mlp), m_s, slope, act_last=False,
-                               main_scale=c.effective_input_scale) if self.want_s else None
+            self.sens = _Chain(layers["sensitive"], m_s, main_scale=c.effective_input_scale) if self.want_s else None
             if self.want_i:
-                self.pre = _Chain(_linears(net.insensitive_pre), m_i, slope, act_last=True)
-                self.post = _Chain(_linears(net.insensitive_post), self.pre.widths[-1], slope, act_last=False)
+                self.pre = _Chain(layers["insensitive_pre"], m_i)
+                self.post = _Chain(layers["insensitive_post"], self.pre.widths[-1])
             else:
                 self.pre = self.post = None
             if self.branch == "both":
-                w = net.combine.weight.detach()
+                w = layers["combine"].detach()
                 ds = c.d_sensitive
                 self.comb_s_t, self.comb_i_t = w[:, :ds].t().contiguous(), w[:, ds:].t().contiguous()
         self._bufs: dict[tuple[int, int], tuple] = {}
@@ -160,16 +156,16 @@ class FeatureInference:
         v = None if view is None else view[s:e]
         dst = out[s:e]
         if self.branch == "both":
-            hs = _normalize_(self.sens.run(x_s[s:e], v, sb))
-            xi = torch.nn.functional.normalize(x_i[s:e], dim=-1, eps=_NORM_EPS, out=nb)
-            hi = _normalize_(self.post.run(self.pre.run(xi, None, pb), v, qb))
+            hs = _normalize_(self.sens.run(x_s[s:e], v, sb), self.eps)
+            xi = torch.nn.functional.normalize(x_i[s:e], dim=-1, eps=self.eps, out=nb)
+            hi = _normalize_(self.post.run(self.pre.run(xi, None, pb), v, qb), self.eps)
             torch.mm(hs, self.comb_s_t, out=dst)  # combine(cat(hs, hi)) without the concatenation
             dst.addmm_(hi, self.comb_i_t)
         elif self.branch == "sensitive":
-            _normalize_(self.sens.run(x_s[s:e], v, sb, out=dst))
+            _normalize_(self.sens.run(x_s[s:e], v, sb, out=dst), self.eps)
         else:
-            xi = torch.nn.functional.normalize(x_i[s:e], dim=-1, eps=_NORM_EPS, out=nb)
-            _normalize_(self.post.run(self.pre.run(xi, None, pb), v, qb, out=dst))
+            xi = torch.nn.functional.normalize(x_i[s:e], dim=-1, eps=self.eps, out=nb)
+            _normalize_(self.post.run(self.pre.run(xi, None, pb), v, qb, out=dst), self.eps)
 
     @torch.inference_mode()
     def features_from_measurements(self, meas_sens: torch.Tensor | None, meas_insens: torch.Tensor | None,

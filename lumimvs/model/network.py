@@ -42,7 +42,8 @@ CARD_FILE = "model.json"
 BRANCHES = ("both", "sensitive", "insensitive")
 
 # eps of the L2 normalisations: an all-zero input (a black pixel) maps to zero, not to NaN.
-_NORM_EPS = 1e-12
+NORM_EPS = 1e-12
+_NORM_EPS = NORM_EPS
 
 
 class RigMismatchError(LumimvsError):
@@ -241,6 +242,28 @@ def _mlp(in_dim: int, widths: tuple[int, ...], out_dim: int | None, slope: float
     return nn.Sequential(*layers)
 
 
+@dataclass(frozen=True)
+class MLPLayers:
+    """An MLP of ``_mlp`` as data: its fc layers in order, the LeakyReLU slope, and whether the
+    last fc layer is activated too (every other one is)."""
+
+    linears: tuple[nn.Linear, ...]
+    slope: float
+    act_last: bool
+
+    @classmethod
+    def of(cls, seq: nn.Sequential) -> "MLPLayers":
+        mods = list(seq)
+        linears = tuple(m for m in mods if isinstance(m, nn.Linear))
+        acts = [m for m in mods if isinstance(m, nn.LeakyReLU)]
+        act_last = bool(mods) and isinstance(mods[-1], nn.LeakyReLU)
+        expected = [x for lin in linears for x in (lin, "act")][: 2 * len(linears) - (not act_last)]
+        got = [m if isinstance(m, nn.Linear) else "act" for m in mods]
+        if got != expected or len({a.negative_slope for a in acts}) > 1:
+            raise ValueError(f"not an MLP of fc layers each followed by one LeakyReLU: {seq}")
+        return cls(linears, float(acts[0].negative_slope) if acts else 0.0, act_last)
+
+
 class FeatureNet(nn.Module):
     """Lumitexels (or raw measurements) + view specification -> photometric feature.
 
@@ -252,6 +275,9 @@ class FeatureNet(nn.Module):
     ``d`` = ``config.out_dim(branch)``. Leading dimensions ``...`` are arbitrary; a view
     specification broadcasts against them (one ``(V,)`` vector for a whole image works).
     """
+
+    norm_eps = NORM_EPS
+    """eps of the L2 normalisations (for evaluators of the same function)."""
 
     def __init__(self, config: NetworkConfig, generator: torch.Generator | None = None):
         super().__init__()
@@ -315,6 +341,20 @@ class FeatureNet(nn.Module):
         s = measurements[..., : c.m_sensitive] if c.has_sensitive else None
         i = measurements[..., c.m_sensitive:] if c.has_insensitive else None
         return s, i
+
+    def mlp_layers(self) -> dict[str, MLPLayers | None]:
+        """Each MLP of the network as ``MLPLayers`` (``None`` where the model lacks it): ``sensitive``,
+        ``insensitive_pre``, ``insensitive_post``; and ``combine``, the combine layer's
+        ``(d, d)`` weight (``None`` for one branch). What an evaluator of the same function reads
+        (``lumimvs.model.inference``), so that the architecture is defined here only."""
+        layers = {k: None if m is None else MLPLayers.of(m) for k, m in (
+            ("sensitive", self.sensitive_mlp), ("insensitive_pre", self.insensitive_pre),
+            ("insensitive_post", self.insensitive_post))}
+        return {**layers, "combine": self.combine_weight}
+
+    def resolve_branch(self, branch: str | None) -> str:
+        """``branch`` (default the model's own), checked against the branches the model has."""
+        return self._resolve_branch(branch)
 
     def _resolve_branch(self, branch: str | None) -> str:
         branch = branch or self.config.branch

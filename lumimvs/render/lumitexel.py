@@ -56,7 +56,7 @@ class _RigCache:
         return hit[3:]
 
 
-_rig_cache = _RigCache()
+rig_cache = _RigCache()
 
 
 def render_lumitexels(points: SurfacePoints, rig: Rig, theta, *, backend: str = "numba",
@@ -98,7 +98,7 @@ def render_diffuse_specular(points: SurfacePoints, rig: Rig, theta, visibility=N
 
 
 def _render_numba(points, rig, theta, visibility, out, split=False, visibility_cells=None):
-    soa, mode, exponent, table = _rig_cache.get(rig)
+    soa, mode, exponent, table = rig_cache.get(rig)
     world = points.rotated(theta)
     rho_d = _f32(points.rho_d_channels)
     shape = (len(points), 2 if split else rho_d.shape[1], rig.n_leds)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lumimvs.render.kernels import hide_cap_kernel
-from lumimvs.render.lumitexel import _rig_cache, render_lumitexels
+from lumimvs.render.lumitexel import rig_cache, render_lumitexels
 from lumimvs.render.points import SurfacePoints
 from lumimvs.rig.rig import Rig
 from lumimvs.rig.turntable import rotation_z
@@ -205,7 +205,7 @@ def _hide_cap(out, rows, position, theta, axis, offset, rig) -> None:
     R = rotation_z(theta)
     x = np.einsum("pij,pj->pi", R, position).astype(np.float32)
     a = np.einsum("pij,pj->pi", R, axis).astype(np.float32)
-    soa, *_ = _rig_cache.get(rig)
+    soa, *_ = rig_cache.get(rig)
     hide_cap_kernel(x, a, np.ascontiguousarray(offset, np.float32), np.ascontiguousarray(rows, np.int64),
                     soa["px"], soa["py"], soa["pz"], out)
 

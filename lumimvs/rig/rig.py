@@ -15,7 +15,7 @@ from lumimvs.io.files import write_json_atomic
 from lumimvs.rig.camera import Camera
 from lumimvs.rig.layout import BoxLayout
 from lumimvs.rig.leds import AngularProfile, LedArray, validate_led_arrays
-from lumimvs.rig.turntable import Turntable
+from lumimvs.rig.turntable import MAX_VIEWS, Turntable
 from lumimvs.rig.validate import RigWarning, matrix, number, positive_int, require, unknown_keys
 
 RIG_FORMAT = "lumimvs.rig"
@@ -25,8 +25,6 @@ LED_KEYS = ("profile", "box", "positions", "normals", "file", "intensity", "inte
 BOX_KEYS = ("leds_per_side", "pitch", "half_extent")
 MAX_LEDS_PER_SIDE = 1024
 """Box faces of at most 1024 x 1024 LEDs (6.3 M LEDs; the paper's rig has 64 x 64)."""
-MAX_VIEWS = 10000
-"""Turntable views at most (the paper's 24; a number beyond this is a typo, and allocates per view)."""
 MAX_INTENSITY = 1e30
 """LED intensities above this overflow the float32 renderer once divided by r^2 and summed."""
 MAX_COORDINATE = 1e7

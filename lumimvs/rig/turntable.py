@@ -9,6 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+MAX_VIEWS = 10000
+"""Turntable views at most (the paper's 24; a number beyond this is a typo, and allocates per view)."""
+
 
 def rotation_z(theta) -> np.ndarray:
     """``(..., 3, 3)`` rotation about +z by ``theta`` (radians, counter-clockwise seen from +z)."""
@@ -36,7 +39,6 @@ class Turntable:
         """``num_views`` views at ``theta_i = 2 pi i / num_views``; 1 to ``MAX_VIEWS`` views (a
         ``RigError`` naming ``--views`` otherwise: a typo must not allocate per view)."""
         from lumimvs.errors import RigError
-        from lumimvs.rig.rig import MAX_VIEWS
 
         if isinstance(num_views, bool) or not isinstance(num_views, (int, np.integer)) or not 1 <= num_views <= MAX_VIEWS:
             raise RigError(None, "turntable.num_views", f"the number of views (--views) must be an integer from 1 to "
