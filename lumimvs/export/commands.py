@@ -10,7 +10,10 @@ from lumimvs.cli_types import OUT_DIR
 
 
 def register(cli: click.Group) -> None:
+    from lumimvs.mesh.commands import mesh
+
     cli.add_command(export)
+    cli.add_command(mesh)
 
 
 @click.group()

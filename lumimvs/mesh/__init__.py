@@ -1,0 +1,1 @@
+"""Surfaces from fused oriented points (screened Poisson)."""
