@@ -1,0 +1,40 @@
+"""``adapted-features``: the learned features of a network adapted to the capture (``lumimvs.adapt``).
+
+The same transform as ``features``, from an adapted model folder (``REC/adapt/round_N/model``).
+Its pattern layers are the base model's (frozen in the fine-tune), so the capture's photos are
+the right ones if they show the patterns of the base weights its card names
+(``adaptation.base_model.weights_sha256``); the maps' provenance is the adapted weights.
+"""
+
+from __future__ import annotations
+
+from lumimvs.errors import FormatError, LumimvsError
+from lumimvs.features.registry import get_method, register
+
+Learned = type(get_method("features"))  # looked up through the registry, so the built-in methods load in their order
+
+NAME = "adapted-features"
+
+
+@register
+class AdaptedFeatures(Learned):
+    """Learned features from an adapted model (``--model REC/adapt/round_N/model``)."""
+
+    name = NAME
+
+    def model_sha(self, capture, cfg):
+        from lumimvs.model.network import read_model_card, resolve_model_dir
+
+        if cfg.model in (None, "default"):
+            raise LumimvsError(f"--method {NAME}: pass --model, an adapted model folder (REC/adapt/round_N/model)")
+        folder = resolve_model_dir(cfg.model)
+        card = read_model_card(folder)
+        base = ((card.get("adaptation") or {}).get("base_model") or {}).get("weights_sha256")
+        if not isinstance(base, str):
+            raise FormatError(folder / "model.json", "adaptation.base_model.weights_sha256",
+                              "missing: not an adapted model (lumimvs reconstruct --adapt writes them)")
+        shown = capture.pattern_set("model").meta.get("weights_sha256") if capture.has_set("model") else None
+        if shown is not None and shown != base:
+            raise LumimvsError(f"{capture.root / 'capture.json'}: its 'model' photos show the patterns of the model with "
+                               f"weights {shown[:12]}, not of {base[:12]}, the base of the adapted model {folder}")
+        return card.get("weights_sha256")

@@ -1,0 +1,176 @@
+"""lumimvs.adapt: confident correspondences, the fine-tune, its records and the --adapt command."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from lumimvs.adapt import AdaptConfig, adapt
+from lumimvs.adapt import pairs as P
+from lumimvs.adapt.finetune import PairSet, finetune
+from lumimvs.capture.format import load_capture
+from lumimvs.capture.simulate import SimulateConfig, run as simulate
+from lumimvs.cli import main
+from lumimvs.errors import LumimvsError
+from lumimvs.features.pca import PCA
+from lumimvs.features.transform import FeatureConfig, run as run_features, transform_measurements
+from lumimvs.io.ply import read_points_ply
+from lumimvs.model import load_model, save_model
+from lumimvs.mvs.patchmatch import PatchMatchConfig
+from lumimvs.pipeline import ReconstructConfig, cams_from_object
+from lumimvs.train.trainer import TrainConfig, run as train
+
+FAST = AdaptConfig(steps=40, eval_every=10, patience=10, heldout_batches=4, generator_k=8, min_points=50, lr=3e-4)
+
+
+@pytest.fixture(scope="module")
+def lite(tmp_path_factory):
+    """A small network trained briefly for the lite rig, and an 8-view capture of its patterns."""
+    root = tmp_path_factory.mktemp("adapt")
+    net = dict(sensitive_widths=(64, 128, 64), insensitive_pre_widths=(64, 64, 8), insensitive_post_widths=(128, 64))
+    train(TrainConfig(rig="lightstage-lite", steps_sensitive=0, steps_insensitive=0, steps_joint=300, network=net,
+                      eval_batches=2, threads=1, device="cpu"), root / "run", progress=False)
+    simulate(SimulateConfig(scene="painted-egg", rig="lightstage-lite", scale=1 / 32, views=8, patterns=("model",),
+                            model=str(root / "run" / "model"), supersample=1, file_type="tiff"), root / "cap",
+             progress=False)
+    return root, root / "run" / "model", root / "cap"
+
+
+def _gt_pairs(cap_dir, cfg):
+    """Confident correspondences of the ground truth (its surface samples, depth maps and masks)."""
+    cap = load_capture(cap_dir)
+    xyz, _ = read_points_ply(cap_dir / "gt" / "samples.ply")
+    V = cap.num_views
+    depths = [np.load(cap_dir / "gt" / "views" / f"{v:02d}" / "depth.npy") for v in range(V)]
+    masks = [np.load(cap_dir / "gt" / "views" / f"{v:02d}" / "mask.npy") for v in range(V)]
+    corr = P.select_confident(xyz, None, depths, masks, cap.rig.camera.K, cams_from_object(cap), cfg)
+    held = P.heldout_mask(corr.xyz, cfg.heldout_share, cfg.heldout_cell, cfg.seed)
+    meas = P.gather_measurements(cap, corr)
+    theta = np.array([cap.theta(v) for v in range(V)])
+    rad = cfg.neighbour_radius * corr.footprint
+    return cap, corr, [PairSet.build(meas[m], corr.ok[m], theta, corr.xyz[m], rad[m]) for m in (~held, held)]
+
+
+def test_selection_hand_checked():
+    """Three cameras on a plane at z = 100: a point seen by all three is confident; behind an
+    occluder in one view (2 left), at a depth edge, or outside the mask, it is not."""
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    cams = []
+    for x in (-10.0, 0.0, 10.0):
+        T = np.eye(4)
+        T[:3, 3] = [-x, 0, 0]
+        cams.append(T)
+    H, W = 48, 64
+    depths = [np.full((H, W), 100.0) for _ in cams]
+    masks = [np.ones((H, W), bool) for _ in cams]
+    pts = np.array([[0.0, 0, 100], [4.0, 3, 100], [-3.0, -1, 100], [5.0, -5, 100]])
+    normals = np.tile([0.0, 0, -1], (4, 1))
+    # point 1 (pixel (27, 26) in view 2) is hidden there behind something 5 mm nearer: 2 views left
+    depths[2][26:29, 25:28] = 95.0
+    # point 2 (pixel (23, 39) in view 0) sits next to a depth step there
+    depths[0][22, 40] = 80.0
+    # point 3 (pixel (19, 37) in view 1) is outside the mask there
+    masks[1][19, 37] = False
+    cfg = AdaptConfig(min_views=3, edge_radius=1)
+    corr = P.select_confident(pts, normals, depths, masks, K, cams, cfg)
+    assert corr.xyz.tolist() == [[0.0, 0, 100]]
+    assert corr.ok.tolist() == [[True, True, True]]
+    assert corr.cols[0].tolist() == [42, 32, 22] and corr.rows[0].tolist() == [24, 24, 24]
+    assert corr.footprint[0] == pytest.approx(1.0)
+    # with two views enough, point 1 (seen by views 0 and 1) and 2 and 3 come back
+    two = P.select_confident(pts, normals, depths, masks, K, cams, AdaptConfig(min_views=2, edge_radius=1))
+    assert len(two.xyz) == 4 and two.views_per_point.tolist() == [3, 2, 2, 2]
+    # a normal facing away from the cameras: seen by none
+    away = P.select_confident(pts[:1], -normals[:1], depths, masks, K, cams, cfg)
+    assert len(away.xyz) == 0
+
+
+def test_heldout_split_is_by_cells_and_seeded():
+    xyz = np.random.default_rng(0).uniform(-50, 50, (5000, 3))
+    a = P.heldout_mask(xyz, 0.2, 5.0, 0)
+    assert np.array_equal(a, P.heldout_mask(xyz, 0.2, 5.0, 0)) and 0.1 < a.mean() < 0.3
+    cells = {tuple(c) for c in np.floor(xyz[a] / 5).astype(int)}
+    assert not any(tuple(c) in cells for c in np.floor(xyz[~a] / 5).astype(int))
+
+
+def test_finetune_lowers_the_heldout_loss_resumes_exactly_and_reproduces_features(lite, tmp_path, monkeypatch):
+    root, model, cap_dir = lite
+    cap, corr, (tr, held) = _gt_pairs(cap_dir, FAST)
+    assert len(tr) > 200 and len(held) > 50
+    ident = {"test": 1}
+    net = load_model(model, rig=cap.rig)
+    patterns = net.pattern_matrix().detach().clone()
+    res = finetune(net, tr, held, cap.rig, FAST, tmp_path / "a.ckpt", ident, torch.device("cpu"))
+    assert res.heldout_best < 0.97 * res.heldout_before, res.history
+    assert torch.equal(res.net.pattern_matrix(), patterns)  # the photos are taken: the patterns stay
+    # killed after its checkpoint at step 20: the rerun continues exactly
+    import lumimvs.adapt.finetune as F
+
+    calls = {"n": 0}
+    real = F.sample_training_batch
+
+    def dies(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 27:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(F, "sample_training_batch", dies)
+    with pytest.raises(KeyboardInterrupt):
+        finetune(load_model(model, rig=cap.rig), tr, held, cap.rig, FAST, tmp_path / "b.ckpt", ident, torch.device("cpu"))
+    monkeypatch.setattr(F, "sample_training_batch", real)
+    again = finetune(load_model(model, rig=cap.rig), tr, held, cap.rig, FAST, tmp_path / "b.ckpt", ident, torch.device("cpu"))
+    for k, v in res.net.state_dict().items():
+        assert torch.equal(v, again.net.state_dict()[k]), k
+    assert again.history == res.history
+    with pytest.raises(LumimvsError, match="other inputs or settings"):
+        finetune(load_model(model, rig=cap.rig), tr, held, cap.rig, FAST, tmp_path / "b.ckpt", {"test": 2}, torch.device("cpu"))
+    # the saved adapted weights give the adapted method's features, bit for bit
+    base = load_model(model)
+    card = {"rig_fingerprint": base.card["rig_fingerprint"], "adaptation": {"base_model": {
+        "weights_sha256": base.card["weights_sha256"]}}}
+    save_model(res.net, tmp_path / "adapted", card)
+    fdir = run_features(FeatureConfig(method="adapted-features", model=str(tmp_path / "adapted"), device="cpu"),
+                        cap_dir, tmp_path / "rec", progress=False)
+    doc = json.loads((fdir / "config.json").read_text())
+    assert doc["made_from"]["model_sha256"] == load_model(tmp_path / "adapted").card["weights_sha256"]
+    v = 3
+    mask = np.load(cap_dir / "gt" / "views" / f"{v:02d}" / "mask.npy")
+    again_net = load_model(tmp_path / "adapted", rig=cap.rig)
+    th = cap.theta(v)
+    f = transform_measurements(again_net, cap.measurements(v, "model")[mask], np.array([np.cos(th), np.sin(th)]),
+                               16384, torch.device("cpu"))
+    pca = json.loads((fdir / "pca.json").read_text())
+    pca = PCA(np.array(pca["mean"]), np.array(pca["components"]), np.array(pca["explained_variance"]), pca["total_variance"])
+    np.testing.assert_allclose(np.load(fdir / f"{v:02d}.npy")[mask], pca.transform(f), rtol=0, atol=1e-6)
+    # the adapted method refuses a model that is not adapted (its card names no base weights)
+    with pytest.raises(LumimvsError, match="not an adapted model"):
+        run_features(FeatureConfig(method="adapted-features", model=str(model)), cap_dir, tmp_path / "r2", progress=False)
+
+
+def test_too_few_points_warns_and_keeps_the_unadapted_features(lite, tmp_path, capsys):
+    root, model, cap_dir = lite
+    rec = tmp_path / "rec"
+    args = ["reconstruct", str(cap_dir), "--out", str(rec), "--model", str(model), "--device", "cpu",
+            "--window-radius", "3", "--iterations", "3"]
+    capsys.readouterr()
+    code = main(args + ["--adapt"])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert "warning:" in out.err and "too few confident points" in out.err
+    assert out.out.strip().endswith(f"wrote {rec / 'points.ply'} (0 s of adaptation)") or "points.ply" in out.out
+    summary = json.loads((rec / "adapt" / "adapt.json").read_text())
+    assert summary["final_round"] is None and summary["points"] == str(rec / "points.ply")
+    assert not (rec / "adapt" / "round_1" / "model").exists() and not (rec / "adapt" / "points.ply").exists()
+    before = (rec / "features" / "00.npy").read_bytes()
+    # a rerun skips the finished round and says the same; the unadapted features are untouched
+    assert main(args + ["--adapt", "2"]) == 0
+    assert "too few confident points" in capsys.readouterr().err
+    assert (rec / "features" / "00.npy").read_bytes() == before
+    # other adaptation settings on the same folder are refused, naming the file
+    with pytest.raises(LumimvsError, match=r"adapt/config.json: made with other settings \(min_views"):
+        adapt(cap_dir, rec, ReconstructConfig(features=FeatureConfig(model=str(model), device="cpu"),
+                                              patchmatch=PatchMatchConfig(window_radius=3, num_iterations=3)),
+              AdaptConfig(min_views=4), progress=False)
+    assert main(args + ["--method", "fullon", "--adapt"]) == 2
