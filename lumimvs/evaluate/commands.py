@@ -41,9 +41,12 @@ def register(cli: click.Group) -> None:
               help="Iterations of the geometric pass (default: --iterations, as COLMAP); 2 takes 0.4 x the time "
                    "for ~0.5 points of completeness (docs/results.md).")
 @click.option("--no-geom", is_flag=True, help="Skip the geometric-consistency pass.")
+@click.option("--adapt", "adapt_rounds", type=click.IntRange(1, 20), is_flag=False, flag_value=1, default=None,
+              metavar="[ROUNDS]", help="Then adapt the network to this capture (self-supervised, on its confident "
+              "points) and reconstruct again, ROUNDS times (default 1): OUT/adapt/points.ply (docs/formats.md).")
 @click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
 def reconstruct(capture, out, method, model, device, window_radius, window_step, iterations, source_views, top_k_views,
-                view_selection, cost_truncation, mean_sigma, geom_iterations, no_geom, overwrite):
+                view_selection, cost_truncation, mean_sigma, geom_iterations, no_geom, adapt_rounds, overwrite):
     """Capture -> features -> PatchMatch -> fusion: writes OUT/points.ply (object frame, mm).
 
     --method oracle matches view-invariant texture made from a simulated capture's ground truth:
@@ -60,7 +63,15 @@ def reconstruct(capture, out, method, model, device, window_radius, window_step,
         pm["geom_consistency"] = False
     cfg = ReconstructConfig(features=FeatureConfig(method=method, model=model, device=device),
                             patchmatch=PatchMatchConfig(**pm))
-    click.echo(f"wrote {run(cfg, capture, out, overwrite=overwrite)}")
+    if adapt_rounds is None:
+        click.echo(f"wrote {run(cfg, capture, out, overwrite=overwrite)}")
+        return
+    from lumimvs.adapt import AdaptConfig, adapt
+
+    result = adapt(capture, out, cfg, AdaptConfig(rounds=adapt_rounds), overwrite=overwrite)
+    for line in result.warnings:
+        click.echo(line, err=True)
+    click.echo(f"wrote {result.points} ({result.seconds:.0f} s of adaptation)")
 
 
 @click.command()
