@@ -39,6 +39,7 @@ from lumimvs.adapt.method import NAME as ADAPTED_METHOD
 from lumimvs.features.transform import ScreenedCapture, resolve_device
 from lumimvs.io.files import atomic_path, check_output_dir, write_json_atomic
 from lumimvs.io.provenance import capture_identity, check_rerun
+from lumimvs.mvs.geometry import cams_from_object
 from lumimvs.model.network import load_model, read_model_card, resolve_model_dir, save_model
 
 ADAPT_FORMAT = "lumimvs.adapt"
@@ -60,8 +61,6 @@ class AdaptResult:
 
 def _round_pairs(capture, src: Path, cfg: AdaptConfig, progress: bool):
     """``(train PairSet, held-out PairSet, counts)`` from the reconstruction in ``src``, or ``(None, None, counts)``."""
-    from lumimvs.pipeline import cams_from_object
-
     cams = cams_from_object(capture)
     corr = P.from_reconstruction(src, capture, cams, cfg)
     counts = {"confident": int(len(corr.xyz))}

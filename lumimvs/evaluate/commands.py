@@ -43,7 +43,7 @@ def register(cli: click.Group) -> None:
 @click.option("--no-geom", is_flag=True, help="Skip the geometric-consistency pass.")
 @click.option("--adapt", "adapt_rounds", type=click.IntRange(1, 20), is_flag=False, flag_value=1, default=None,
               metavar="[ROUNDS]", help="Then adapt the network to this capture (self-supervised, on its confident "
-              "points) and reconstruct again, ROUNDS times (default 1): OUT/adapt/points.ply (docs/formats.md).")
+              "points) and reconstruct again, ROUNDS times (default 1): OUT/adapt/points.ply (layout: lumimvs/adapt/run.py).")
 @click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
 def reconstruct(capture, out, method, model, device, window_radius, window_step, iterations, source_views, top_k_views,
                 view_selection, cost_truncation, mean_sigma, geom_iterations, no_geom, adapt_rounds, overwrite):
