@@ -160,9 +160,12 @@ def adapt(capture_dir, rec_dir, recon_cfg, cfg: AdaptConfig, overwrite: bool = F
             if not improved:
                 record.update(adapted=False, reason=f"the held-out loss did not improve by {cfg.min_improvement:.0%} "
                               f"({ft.heldout_before:.3f} -> {ft.heldout_best:.3f})", times=times)
+                record["warnings"] = [f"note: adaptation round {n}: {record['reason']}; the "
+                                      f"{'unadapted' if n == 1 else f'round {n - 1}'} features are kept"]
                 write_json_atomic(record_path, record)
                 ckpt.unlink(missing_ok=True)
                 result.rounds.append(record)
+                result.warnings += record["warnings"]
                 break
             card = {k: base_card[k] for k in ("rig_fingerprint", "rig_name", "rig_spec", "train_config") if k in base_card}
             card["adaptation"] = {
