@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from lumimvs.capture.format import load_capture
 from lumimvs.errors import LumimvsError
-from lumimvs.features.registry import get_method
+from lumimvs.features.registry import VIEW_INVARIANT_MEAN_SIGMA, get_method
 from lumimvs.features.transform import FeatureConfig, resolve_device
 from lumimvs.features.transform import run as run_features
 from lumimvs.io.files import check_output_dir, load_npy, write_json_atomic
@@ -54,6 +54,10 @@ class ReconstructConfig:
     def to_dict(self) -> dict:
         return {"features": self.features.to_dict(), "patchmatch": dataclasses.asdict(self.patchmatch),
                 "fusion": dataclasses.asdict(self.fusion)}
+
+
+LEARNED_FEATURES_MEAN_SIGMA = VIEW_INVARIANT_MEAN_SIGMA
+"""The ``mean_sigma`` the learned features (and the oracle) declare (``lumimvs.features.registry``)."""
 
 
 def resolve_patchmatch(pm: PatchMatchConfig, method: str) -> PatchMatchConfig:

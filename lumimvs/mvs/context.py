@@ -87,6 +87,7 @@ def image_rms(image: torch.Tensor, mask: torch.Tensor | None = None) -> float:
 
 
 def project(K: torch.Tensor, Y: torch.Tensor):
+    """Pixel ``(u, v)`` and depth ``z`` of camera-frame points ``Y (..., 3)`` (``z`` near 0 kept finite)."""
     z = Y[..., 2]
     zs = torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
     u = (K[0, 0] * Y[..., 0] + K[0, 1] * Y[..., 1]) / zs + K[0, 2]

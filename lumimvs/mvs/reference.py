@@ -10,12 +10,9 @@ import math
 
 import numpy as np
 
-from lumimvs.mvs.patchmatch import (
-    MAX_COST,
-    PatchMatchConfig,
-    propagation_neighbours,
-    window_offsets,
-)
+from lumimvs.mvs.config import MAX_COST, PatchMatchConfig
+from lumimvs.mvs.context import window_offsets
+from lumimvs.mvs.patchmatch import propagation_neighbours
 
 
 def bilinear_zero(img: np.ndarray, u: float, v: float) -> np.ndarray:
