@@ -81,7 +81,6 @@ _loaded = False
 
 def register(cls: type[FeatureMethod]) -> type[FeatureMethod]:
     """Class decorator: make ``cls`` available under ``cls.name`` (one instance is kept)."""
-    _load_builtin()  # the built-in names come first
     name = getattr(cls, "name", None)
     if not isinstance(name, str) or not name:
         raise TypeError(f"{cls.__name__}: a feature method needs a non-empty string 'name'")
@@ -106,16 +105,17 @@ def _load_builtin() -> None:
 
 
 def method_names() -> tuple[str, ...]:
-    """The registered names: the built-in ones first, then others in registration order."""
+    """The registered names: the built-in ones in ``BUILTIN`` order, then others in registration order."""
     _load_builtin()
-    return tuple(_REGISTRY)
+    rank = {m: i for i, m in enumerate(BUILTIN)}
+    return tuple(sorted(_REGISTRY, key=lambda n: rank.get(type(_REGISTRY[n]).__module__, len(BUILTIN))))
 
 
 def get_method(name: str) -> FeatureMethod:
     """The method registered as ``name``; ``LumimvsError`` naming the known ones otherwise."""
     _load_builtin()
     if name not in _REGISTRY:
-        raise LumimvsError(f"unknown method {name!r}; use one of {', '.join(_REGISTRY)}")
+        raise LumimvsError(f"unknown method {name!r}; use one of {', '.join(method_names())}")
     return _REGISTRY[name]
 
 
