@@ -182,6 +182,6 @@ def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, ov
     if len(pts) == 0:
         raise LumimvsError(f"{rec}: fusion produced no points (no view pair agreed); check the depth maps in {final_dir}")
     ply = write_points_ply(rec / "points.ply", pts.xyz, normal=pts.normal, color=pts.color, views=pts.views)
-    write_json_atomic(rec / "reconstruct.json", {"capture": str(capture.root), "points": len(pts), **cfg.to_dict(),
+    write_json_atomic(rec / "reconstruct.json", {"capture": str(Path(capture.root).resolve()), "points": len(pts), **cfg.to_dict(),
                                                  "made_from": made_from})
     return ply

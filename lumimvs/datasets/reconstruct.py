@@ -253,7 +253,7 @@ def reconstruct(cfg: DiligentReconstructConfig, root: str | Path, name: str, out
         raise LumimvsError(f"{rec}: fusion produced no points (no view pair agreed); check the depth maps in {final_dir}")
     ply = write_points_ply(rec / "points.ply", pts.xyz, normal=pts.normal, color=pts.color, views=pts.views)
     timings["fusion_s"] = time.perf_counter() - t0
-    write_json_atomic(rec / "reconstruct.json", {"root": str(root), "object": name, "points": len(pts),
+    write_json_atomic(rec / "reconstruct.json", {"root": str(Path(root).resolve()), "object": name, "points": len(pts),
                                                   "depth_range_mm": [pm.depth_min, pm.depth_max],
                                                   "timings": timings, **cfg.to_dict(), "made_from": mvs_from})
     return ply
