@@ -66,6 +66,9 @@ class AdaptConfig:
     nothing: its weights are not used and no further round is run."""
     seed: int = 0
     """Seed of the subsample, the held-out split, the batches and the training noise."""
+    threads: int = 1
+    """Torch threads of the fine-tune (its matrices are small: on a shared CPU one thread is fastest,
+    and the same count keeps a resumed fine-tune exact)."""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -74,7 +77,7 @@ class AdaptConfig:
         """``LumimvsError`` naming the field of a value out of range."""
         ints = {"rounds": 1, "min_views": 2, "edge_radius": 0, "max_points": 2, "min_points": 2, "k": 2,
                 "cluster_size": 1, "generator_k": 0, "steps": 1, "eval_every": 1, "patience": 1,
-                "heldout_batches": 1, "seed": 0}
+                "heldout_batches": 1, "seed": 0, "threads": 1}
         for name, lo in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:

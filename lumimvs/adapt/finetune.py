@@ -2,7 +2,7 @@
 
 Each step draws ``k`` confident points as clusters of near neighbours (so that the negatives include
 points a few pixels away), each seen in two random consistent views, runs the network on their
-measurements (per colour channel, concatenated: the 48-d vector the PCA reduces) and adds the E1
+measurements (one random colour channel per point, as training sees grey lumitexels) and adds the E1
 loss of ``generator_k`` lumitexel pairs drawn as the base model's training drew them, and the
 combine layer's regulariser. The held-out loss (E1 over fixed batches of held-out points) is
 measured every ``eval_every`` steps; the best weights are kept and the loop stops after
@@ -58,9 +58,11 @@ class PairSet:
     def __len__(self) -> int:
         return len(self.ok)
 
-    def draw(self, rng: np.random.Generator, k: int, cluster: int) -> tuple[np.ndarray, np.ndarray]:
+    def draw(self, rng: np.random.Generator, k: int, cluster: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``k`` distinct points in clusters of ``cluster`` near neighbours, each with two distinct
-        consistent views: ``(points (k,), views (k, 2))``."""
+        consistent views and one colour channel: ``(points (k,), views (k, 2), channels (k,))``.
+        One channel per point, as the network is trained (a grey lumitexel per sample), and a third
+        of the cost of all three."""
         P = len(self)
         k = min(k, P)
         chosen: list[int] = []
@@ -80,19 +82,16 @@ class PairSet:
         views = np.empty((k, 2), np.int64)
         for i, p in enumerate(pts):
             views[i] = rng.choice(np.flatnonzero(self.ok[p]), 2, replace=False)
-        return pts, views
+        return pts, views, rng.integers(self.meas.shape[2], size=k)
 
 
-def capture_features(net: FeatureNet, pairs: PairSet, pts: np.ndarray, views: np.ndarray, device) -> torch.Tensor:
-    """``(k, 2, C * d)``: the network's features of the points in their two views (per channel, concatenated)."""
-    k = len(pts)
-    x = pairs.meas[pts[:, None], views]                    # (k, 2, C, m)
-    C = x.shape[2]
-    spec = np.broadcast_to(pairs.view_spec[views][:, :, None, :], (k, 2, C, 2))
+def capture_features(net: FeatureNet, pairs: PairSet, pts: np.ndarray, views: np.ndarray, chans: np.ndarray,
+                     device) -> torch.Tensor:
+    """``(k, 2, d)``: the network's features of the points' measurements in their two views (one channel each)."""
+    x = pairs.meas[pts[:, None], views, chans[:, None]]    # (k, 2, m)
     xt = torch.from_numpy(np.ascontiguousarray(x)).to(device)
-    st = torch.from_numpy(np.ascontiguousarray(spec)).to(device)
-    h = net.features_from_measurements(*net.split_measurements(xt), st)  # (k, 2, C, d)
-    return h.reshape(k, 2, -1)
+    st = torch.from_numpy(np.ascontiguousarray(pairs.view_spec[views])).to(device)
+    return net.features_from_measurements(*net.split_measurements(xt), st)
 
 
 def sampling_of(card: dict) -> SamplingConfig:
@@ -112,7 +111,7 @@ def heldout_loss(net: FeatureNet, pairs: PairSet, batches, device) -> float:
     was = net.training
     net.eval()
     with torch.no_grad():
-        vals = [float(e1_loss(*capture_features(net, pairs, p, v, device).unbind(1))) for p, v in batches]
+        vals = [float(e1_loss(*capture_features(net, pairs, *b, device).unbind(1))) for b in batches]
     net.train(was)
     return float(np.mean(vals))
 
@@ -137,6 +136,15 @@ def finetune(net: FeatureNet, train: PairSet, held: PairSet, rig, cfg: AdaptConf
 
     ``checkpoint``: the resume file; ``identity``: what it must have been made from (the round's
     inputs and settings), else it is refused."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
+    try:
+        return _finetune(net, train, held, rig, cfg, checkpoint, identity, device, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _finetune(net, train, held, rig, cfg, checkpoint, identity, device, progress) -> FinetuneResult:
     net.to(device).train()
     frozen = [p for layer in (net.sensitive_patterns, net.insensitive_patterns) if layer is not None
               for p in layer.parameters()]
@@ -186,8 +194,7 @@ def finetune(net: FeatureNet, train: PairSet, held: PairSet, rig, cfg: AdaptConf
 
         bar = tqdm(total=cfg.steps, initial=step, desc="adapt", unit="step")
     while step < cfg.steps and bad < cfg.patience:
-        pts, views = train.draw(rng, cfg.k, cfg.cluster_size)
-        h = capture_features(net, train, pts, views, device)
+        h = capture_features(net, train, *train.draw(rng, cfg.k, cfg.cluster_size), device)
         loss = e1_loss(h[:, 0], h[:, 1])
         if cfg.generator_k:
             b = sample_training_batch(rig, cfg.generator_k, gen_rng, sampling, out=buf)
