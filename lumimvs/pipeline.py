@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from lumimvs.capture.format import load_capture
 from lumimvs.errors import LumimvsError
@@ -90,20 +89,71 @@ def load_feature_maps(rec: Path, num_views: int, device) -> tuple[list[torch.Ten
 _LATER_PATCHMATCH_FIELDS = {"view_selection": "hypothesis", "cost_truncation": None}
 
 
+def view_inputs(rec: str | Path, num_views: int, views, device) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """``load_feature_maps`` for the ``views`` a task reads; every other view gets a zero-stride
+    placeholder of the same shape (PatchMatch reads only the reference and its sources)."""
+    rec, views = Path(rec), sorted(set(views))
+    images, masks = load_feature_maps_of(rec, views, device)
+    im0, m0 = images[views[0]], masks[views[0]]
+    blank = torch.zeros((), dtype=im0.dtype, device=im0.device).expand(im0.shape)
+    no_mask = torch.zeros((), dtype=torch.bool, device=m0.device).expand(m0.shape)
+    return ([images.get(v, blank) for v in range(num_views)], [masks.get(v, no_mask) for v in range(num_views)])
+
+
+def load_feature_maps_of(rec: Path, views, device) -> tuple[dict, dict]:
+    """``load_feature_maps`` of some views, as ``{view: tensor}``."""
+    images = {v: torch.from_numpy(load_npy(rec / "features" / f"{v:02d}.npy", ndim=3)).permute(2, 0, 1).contiguous()
+              .to(device) for v in views}
+    masks = {v: torch.from_numpy(read_image(rec / "masks" / f"{v:02d}.png") > 127).to(device) for v in views}
+    return images, masks
+
+
+def photometric_view(rec: str | Path, v: int, sources: list[int], K, cams, pm: PatchMatchConfig, device: str,
+                     num_views: int) -> int:
+    """The photometric pass of view ``v`` (a task: reads ``REC/features``, ``REC/masks``; writes
+    ``REC/mvs/photometric/{depth,normal,cost}/NN.npy``); filtered only without a geometric pass."""
+    images, masks = view_inputs(rec, num_views, [v, *sources], device)
+    r = run_patchmatch(images, K, cams, v, sources, pm, masks, apply_filter=pm.filter and not pm.geom_consistency)
+    write_maps(Path(rec) / "mvs" / "photometric", f"{v:02d}", r.depth, r.normal, r.cost, colmap=False, previews=False)
+    return v
+
+
+def geometric_view(rec: str | Path, v: int, sources: list[int], K, cams, pm: PatchMatchConfig, device: str,
+                   num_views: int) -> int:
+    """The geometric pass of view ``v`` (a task: also reads the photometric maps of ``v`` and its
+    sources; writes the final maps ``REC/mvs/{depth,normal,cost,colmap,preview}``)."""
+    rec = Path(rec)
+    images, masks = view_inputs(rec, num_views, [v, *sources], device)
+    photo = {s: read_maps(rec / "mvs" / "photometric", f"{s:02d}") for s in [v, *sources]}
+    depths = [torch.from_numpy(photo[s][0]).to(device) if s in photo else None for s in range(num_views)]
+    init = (depths[v], torch.from_numpy(photo[v][1]).to(device))
+    r = run_patchmatch(images, K, cams, v, sources, pm, masks, init=init, source_depths=depths)
+    write_maps(rec / "mvs", f"{v:02d}", r.depth, r.normal, r.cost)
+    return v
+
+
 def patchmatch_views(images, masks, K, cams, pm: PatchMatchConfig, rec: Path, overwrite: bool = False,
-                     progress: bool = True, made_from: dict | None = None) -> Path:
+                     progress: bool = True, made_from: dict | None = None, executor=None) -> Path:
     """The photometric pass over every view, then (``pm.geom_consistency``) the geometric pass,
     each view's maps written as it finishes and skipped when already there (unless ``overwrite``).
     ``made_from``: the identity of the images (``features_identity``), recorded in
     ``mvs/patchmatch.json`` with the options; maps made from others are refused.
+
+    Each pass of a view is a task (``photometric_view``, ``geometric_view``) that reads its inputs
+    from ``rec`` (``images`` and ``masks`` must be ``REC/features`` and ``REC/masks``; only their
+    number and device are used here) on ``executor`` (``lumimvs.executors``; default: ``current()``,
+    serial unless inside ``executors.use``); the geometric task of a view waits for the photometric
+    tasks of the view and its sources.
     Returns the folder of the final maps (``REC/mvs`` or ``REC/mvs/photometric``)."""
+    from lumimvs import executors
+
     V = len(images)
     device = images[0].device
     sources = {v: select_source_views(cams, v, pm.num_source_views, pm.min_triangulation_angle) for v in range(V)}
     photo_dir, geo_dir = rec / "mvs" / "photometric", rec / "mvs"
 
     def done(d: Path, v: int) -> bool:
-        return not overwrite and (d / "depth" / f"{v:02d}.npy").exists() and (d / "normal" / f"{v:02d}.npy").exists()
+        return not overwrite and (d / "depth" / f"{v:02d}.npy").is_file() and (d / "normal" / f"{v:02d}.npy").is_file()
 
     settings = rec / "mvs" / "patchmatch.json"
     if settings.exists() and not overwrite:
@@ -116,25 +166,16 @@ def patchmatch_views(images, masks, K, cams, pm: PatchMatchConfig, rec: Path, ov
             raise LumimvsError(f"{rec / 'mvs'}: depth maps without {settings.name} (made by an older lumimvs, settings "
                                "unknown); pass --overwrite to redo them or choose another output folder")
         write_json_atomic(settings, {**pm.to_dict(), "made_from": made_from or {}})
-    bar = tqdm(total=2 * V if pm.geom_consistency else V, desc="patchmatch", unit="pass", disable=not progress)
-    for v in range(V):
-        if not done(photo_dir, v):
-            r = run_patchmatch(images, K, cams, v, sources[v], pm, masks, apply_filter=pm.filter and not pm.geom_consistency)
-            write_maps(photo_dir, f"{v:02d}", r.depth, r.normal, r.cost, colmap=False, previews=False)
-        bar.update(1)
-    final_dir = photo_dir
+    ex = executor or executors.current()
+    gpu = device.type == "cuda"
+    args = lambda v: (str(rec), v, sources[v], np.asarray(K), [np.asarray(c) for c in cams], pm, str(device), V)  # noqa: E731
+    photo = {v: ex.submit(photometric_view, *args(v), gpu=gpu) for v in range(V) if not done(photo_dir, v)}
+    tasks = list(photo.values())
     if pm.geom_consistency:
-        photo = [read_maps(photo_dir, f"{v:02d}") for v in range(V)]
-        depths = [torch.from_numpy(d).to(device) for d, _ in photo]
-        for v in range(V):
-            if not done(geo_dir, v):
-                init = (depths[v], torch.from_numpy(photo[v][1]).to(device))
-                r = run_patchmatch(images, K, cams, v, sources[v], pm, masks, init=init, source_depths=depths)
-                write_maps(geo_dir, f"{v:02d}", r.depth, r.normal, r.cost)
-            bar.update(1)
-        final_dir = geo_dir
-    bar.close()
-    return final_dir
+        tasks += [ex.submit(geometric_view, *args(v), gpu=gpu, after=[photo[s] for s in [v, *sources[v]] if s in photo])
+                  for v in range(V) if not done(geo_dir, v)]
+    ex.gather(tasks, desc="patchmatch", progress=progress)
+    return geo_dir if pm.geom_consistency else photo_dir
 
 
 def features_identity(rec: Path) -> dict:
