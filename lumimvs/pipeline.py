@@ -113,6 +113,7 @@ def photometric_view(rec: str | Path, v: int, sources: list[int], K, cams, pm: P
     """The photometric pass of view ``v`` (a task: reads ``REC/features``, ``REC/masks``; writes
     ``REC/mvs/photometric/{depth,normal,cost}/NN.npy``); filtered only without a geometric pass."""
     images, masks = view_inputs(rec, num_views, [v, *sources], device)
+    K, cams = np.array(K), [np.array(c) for c in cams]  # writable copies (Ray hands read-only arrays)
     r = run_patchmatch(images, K, cams, v, sources, pm, masks, apply_filter=pm.filter and not pm.geom_consistency)
     write_maps(Path(rec) / "mvs" / "photometric", f"{v:02d}", r.depth, r.normal, r.cost, colmap=False, previews=False)
     return v
@@ -124,6 +125,7 @@ def geometric_view(rec: str | Path, v: int, sources: list[int], K, cams, pm: Pat
     sources; writes the final maps ``REC/mvs/{depth,normal,cost,colmap,preview}``)."""
     rec = Path(rec)
     images, masks = view_inputs(rec, num_views, [v, *sources], device)
+    K, cams = np.array(K), [np.array(c) for c in cams]
     photo = {s: read_maps(rec / "mvs" / "photometric", f"{s:02d}") for s in [v, *sources]}
     depths = [torch.from_numpy(photo[s][0]).to(device) if s in photo else None for s in range(num_views)]
     init = (depths[v], torch.from_numpy(photo[v][1]).to(device))

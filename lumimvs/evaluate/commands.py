@@ -11,6 +11,17 @@ from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE
 from lumimvs.features.registry import MethodChoice
 
 
+def executor_options(f):
+    """``--executor``, ``--address``, ``--task-threads`` (``lumimvs.executors``)."""
+    f = click.option("--task-threads", type=click.IntRange(1, 1024), default=None,
+                     help="Threads per PatchMatch task (Ray: its num_cpus; default 1 for ray, all for serial).")(f)
+    f = click.option("--address", default=None, help="Ray cluster to run on (ray start's address, or 'auto'); "
+                     "default: start a local one.")(f)
+    return click.option("--executor", type=click.Choice(["serial", "ray"]), default="serial", show_default=True,
+                        help="Where the per-view PatchMatch tasks run: here one after another, or on Ray "
+                             "(pip install 'lumimvs[ray]').")(f)
+
+
 def register(cli: click.Group) -> None:
     cli.add_command(reconstruct)
     cli.add_command(evaluate)
@@ -45,8 +56,10 @@ def register(cli: click.Group) -> None:
               metavar="[ROUNDS]", help="Then adapt the network to this capture (self-supervised, on its confident "
               "points) and reconstruct again, ROUNDS times (default 1): OUT/adapt/points.ply (layout: lumimvs/adapt/run.py).")
 @click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
+@executor_options
 def reconstruct(capture, out, method, model, device, window_radius, window_step, iterations, source_views, top_k_views,
-                view_selection, cost_truncation, mean_sigma, geom_iterations, no_geom, adapt_rounds, overwrite):
+                view_selection, cost_truncation, mean_sigma, geom_iterations, no_geom, adapt_rounds, overwrite,
+                executor, address, task_threads):
     """Capture -> features -> PatchMatch -> fusion: writes OUT/points.ply (object frame, mm).
 
     --method oracle matches view-invariant texture made from a simulated capture's ground truth:
@@ -63,12 +76,15 @@ def reconstruct(capture, out, method, model, device, window_radius, window_step,
         pm["geom_consistency"] = False
     cfg = ReconstructConfig(features=FeatureConfig(method=method, model=model, device=device),
                             patchmatch=PatchMatchConfig(**pm))
-    if adapt_rounds is None:
-        click.echo(f"wrote {run(cfg, capture, out, overwrite=overwrite)}")
-        return
-    from lumimvs.adapt import AdaptConfig, adapt
+    from lumimvs import executors
 
-    result = adapt(capture, out, cfg, AdaptConfig(rounds=adapt_rounds), overwrite=overwrite)
+    with executors.get_executor(executor, address, task_threads) as ex, executors.use(ex):
+        if adapt_rounds is None:
+            click.echo(f"wrote {run(cfg, capture, out, overwrite=overwrite)}")
+            return
+        from lumimvs.adapt import AdaptConfig, adapt
+
+        result = adapt(capture, out, cfg, AdaptConfig(rounds=adapt_rounds), overwrite=overwrite)
     for line in result.warnings:
         click.echo(line, err=True)
     click.echo(f"wrote {result.points} ({result.seconds:.0f} s of adaptation)")
