@@ -1,5 +1,8 @@
 """``lumimvs reconstruct``: capture -> feature maps -> PatchMatch (photometric, geometric) -> fusion.
 
+``reconstruct_source`` is the driver of every data set: it runs on a ``lumimvs.sources.Source``, a
+capture (``CaptureSource``) or a DiLiGenT-MV object (``lumimvs.datasets.reconstruct``).
+
 Each stage writes files into the reconstruction folder and is skipped when its output exists, so
 a killed reconstruction resumes where it stopped (per view for PatchMatch)::
 
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,6 +41,7 @@ from lumimvs.mvs.fusion import FusionConfig, fuse
 from lumimvs.mvs.geometry import cams_from_object
 from lumimvs.mvs.maps import read_maps, write_maps
 from lumimvs.mvs.patchmatch import PatchMatchConfig, run_patchmatch, select_source_views
+from lumimvs.sources import Source
 
 
 @dataclass
@@ -200,31 +205,82 @@ def with_working_volume(pm: PatchMatchConfig, rig) -> PatchMatchConfig:
                                working_volume_max=tuple(float(x) for x in hi))
 
 
+class CaptureSource:
+    """A lightstage capture as a ``lumimvs.sources.Source``: its images by the feature method of
+    ``features`` (``lumimvs.features.transform``), its cameras from the rig and the turntable."""
+
+    def __init__(self, capture, capture_dir: str | Path, features: FeatureConfig):
+        self.capture, self.capture_dir, self.features = capture, capture_dir, features
+        self.root, self.num_views = capture.root, capture.num_views
+
+    def write_features(self, rec: Path, overwrite: bool, progress: bool) -> dict:
+        run_features(self.features, self.capture_dir, rec, overwrite=overwrite, progress=progress)
+        return features_identity(rec)
+
+    def intrinsics(self) -> np.ndarray:
+        if self.capture.rig.camera.has_distortion:
+            raise LumimvsError("PatchMatch needs undistorted photos; this rig's camera has distortion (undistort first)")
+        return self.capture.rig.camera.K
+
+    def cams_from_object(self) -> list[np.ndarray]:
+        return cams_from_object(self.capture)
+
+    def patchmatch_config(self, pm: PatchMatchConfig) -> PatchMatchConfig:
+        return with_working_volume(resolve_patchmatch(pm, self.features.method), self.capture.rig)
+
+    def colour_images(self, rec: Path) -> list[np.ndarray]:
+        return _colour_images(self.capture, rec)
+
+
+@dataclass
+class Reconstruction:
+    """What ``reconstruct_source`` made, for the caller's record."""
+
+    ply: Path
+    points: int
+    patchmatch: PatchMatchConfig
+    """The options PatchMatch ran with (``Source.patchmatch_config`` applied)."""
+    made_from: dict
+    """The identity of the feature maps (``Source.write_features``)."""
+    timings: dict
+    """Seconds per stage: ``features_s``, ``patchmatch_s``, ``fusion_s``."""
+
+
+def reconstruct_source(source: Source, pm: PatchMatchConfig, fusion: FusionConfig, rec: Path, device: str = "auto",
+                       overwrite: bool = False, progress: bool = True) -> Reconstruction:
+    """The one driver of every data set: ``source``'s feature maps -> PatchMatch (photometric, then
+    geometric pass) -> fusion -> ``REC/points.ply``; each stage resumed or refused as its record says."""
+    t0 = time.perf_counter()
+    made_from = source.write_features(rec, overwrite, progress)  # REC/features, REC/masks
+    V = source.num_views
+    if V < 2:
+        raise LumimvsError(f"{source.root}: a reconstruction needs at least two views, the capture has {V}")
+    timings = {"features_s": time.perf_counter() - t0}
+    t0 = time.perf_counter()
+    images, masks = load_feature_maps(rec, V, resolve_device(device))
+    K, cams = source.intrinsics(), source.cams_from_object()
+    pm = source.patchmatch_config(pm)
+    final_dir = patchmatch_views(images, masks, K, cams, pm, rec, overwrite, progress, made_from)
+    timings["patchmatch_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    maps = [read_maps(final_dir, f"{v:02d}") for v in range(V)]
+    pts = fuse([d for d, _ in maps], [n for _, n in maps], K, cams, source.colour_images(rec), fusion)
+    if len(pts) == 0:
+        raise LumimvsError(f"{rec}: fusion produced no points (no view pair agreed); check the depth maps in {final_dir}")
+    ply = write_points_ply(rec / "points.ply", pts.xyz, normal=pts.normal, color=pts.color, views=pts.views)
+    timings["fusion_s"] = time.perf_counter() - t0
+    return Reconstruction(ply, len(pts), pm, made_from, timings)
+
+
 def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
         progress: bool = True) -> Path:
     """Reconstruct a capture into ``out_dir``; returns the path of ``points.ply``."""
     rec = check_output_dir(out_dir)
     cfg.features.validate()
     capture = load_capture(capture_dir)
-    run_features(cfg.features, capture_dir, rec, overwrite=overwrite, progress=progress)  # REC/features, REC/masks
-    V = capture.num_views
-    if V < 2:
-        raise LumimvsError(f"{capture.root}: a reconstruction needs at least two views, the capture has {V}")
-    device = resolve_device(cfg.features.device)
-    images, masks = load_feature_maps(rec, V, device)
-    K = capture.rig.camera.K
-    if capture.rig.camera.has_distortion:
-        raise LumimvsError("PatchMatch needs undistorted photos; this rig's camera has distortion (undistort first)")
-    cams = cams_from_object(capture)
-    pm = with_working_volume(resolve_patchmatch(cfg.patchmatch, cfg.features.method), capture.rig)
-    cfg = dataclasses.replace(cfg, patchmatch=pm)
-    made_from = features_identity(rec)
-    final_dir = patchmatch_views(images, masks, K, cams, cfg.patchmatch, rec, overwrite, progress, made_from)
-    maps = [read_maps(final_dir, f"{v:02d}") for v in range(V)]
-    pts = fuse([d for d, _ in maps], [n for _, n in maps], K, cams, _colour_images(capture, rec), cfg.fusion)
-    if len(pts) == 0:
-        raise LumimvsError(f"{rec}: fusion produced no points (no view pair agreed); check the depth maps in {final_dir}")
-    ply = write_points_ply(rec / "points.ply", pts.xyz, normal=pts.normal, color=pts.color, views=pts.views)
-    write_json_atomic(rec / "reconstruct.json", {"capture": str(Path(capture.root).resolve()), "points": len(pts), **cfg.to_dict(),
-                                                 "made_from": made_from})
-    return ply
+    r = reconstruct_source(CaptureSource(capture, capture_dir, cfg.features), cfg.patchmatch, cfg.fusion, rec,
+                           cfg.features.device, overwrite, progress)
+    cfg = dataclasses.replace(cfg, patchmatch=r.patchmatch)
+    write_json_atomic(rec / "reconstruct.json", {"capture": str(Path(capture.root).resolve()), "points": r.points,
+                                                 **cfg.to_dict(), "made_from": r.made_from})
+    return r.ply
