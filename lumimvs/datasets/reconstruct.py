@@ -1,19 +1,16 @@
-"""Reconstruction and evaluation of a DiLiGenT-MV object in the dataset's own frame and units (mm).
+"""A DiLiGenT-MV object as a ``lumimvs.sources.Source``, and the evaluation, in the dataset's own frame
+and units (mm).
 
-``reconstruct``: per view, the photos (divided by the light intensities) -> per-pixel images for
-the MVS, then multi-channel PatchMatch (photometric, then geometric pass) and fusion. Images:
-
-* ``features`` (the paper): the raw-input network of ``lumimvs diligent train`` applied per colour
-  channel to the vector of the model's lights (3 x 16 = 48-d), PCA over all pixels of all views
-  to ``pca_components`` channels;
-* ``mean-photo`` (the baseline, like the lightstage's ``fullon``): the mean of the photos under
-  all 96 lights, converted to grey (Rec. 709 luma), what ordinary MVS would match.
+``reconstruct``: the reader (``diligent_mv``) and one of two measurements make the images, and
+``lumimvs.pipeline.reconstruct_source`` (the driver of ``lumimvs reconstruct`` too) runs
+PatchMatch (photometric, then geometric pass) and fusion on them. The measurements (``features``:
+the raw-input network + PCA; ``mean-photo``: the baseline) are ``lumimvs.datasets.measurements``.
 
 The depth range of PatchMatch comes from the masks, not from the ground truth: the object's centre
 is the point closest to the rays through the mask centroids of all views, its radius the largest
 mask extent back-projected at that depth, plus 25 %.
 
-Folder::
+Folder (the driver's, ``lumimvs.pipeline``)::
 
     REC/features/NN.npy, REC/features/pca.json, REC/masks/NN.png, REC/features/config.json
     REC/mvs/photometric/{depth,normal,cost}/NN.npy    photometric pass
@@ -34,35 +31,27 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from lumimvs.datasets.diligent_mv import DiligentObject, open_object
+from lumimvs.datasets.measurements import MEASUREMENTS, METHODS  # noqa: F401 (METHODS: the --method choices)
 from lumimvs.errors import LumimvsError
-from lumimvs.features.pca import fit_pca
-from lumimvs.features.transform import resolve_device, transform_measurements
 from lumimvs.io.files import OutputExistsError, atomic_path, check_output_dir, write_json_atomic
 from lumimvs.io.provenance import check_rerun, folder_identity
 from lumimvs.io.images import write_png
-from lumimvs.io.ply import write_points_ply
-from lumimvs.mvs.fusion import FusionConfig, fuse
-from lumimvs.mvs.maps import read_maps
+from lumimvs.mvs.fusion import FusionConfig
 from lumimvs.mvs.patchmatch import PatchMatchConfig
-from lumimvs.pipeline import load_feature_maps, patchmatch_views
-
-METHODS = ("features", "mean-photo")
-LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+from lumimvs.pipeline import reconstruct_source
 
 
 @dataclass
 class DiligentReconstructConfig:
     method: str = "features"
-    """``features`` (needs ``model``) or ``mean-photo`` (the baseline)."""
+    """A measurement of ``MEASUREMENTS``: ``features`` (needs ``model``) or ``mean-photo`` (the baseline)."""
     model: str | None = None
     """A model folder or run folder of ``lumimvs diligent train``."""
     pca_components: int = 4
@@ -92,8 +81,8 @@ class DiligentReconstructConfig:
     def validate(self) -> None:
         from lumimvs.cli_types import BATCH, PCA, check_number
 
-        if self.method not in METHODS:
-            raise LumimvsError(f"unknown method {self.method!r}; use one of {', '.join(METHODS)}")
+        if self.method not in MEASUREMENTS:
+            raise LumimvsError(f"unknown method {self.method!r}; use one of {', '.join(MEASUREMENTS)}")
         check_number("DiligentReconstructConfig", "pca_components", self.pca_components, PCA)
         check_number("DiligentReconstructConfig", "batch", self.batch, BATCH)
 
@@ -138,51 +127,66 @@ def depth_range(obj: DiligentObject, masks: list[np.ndarray]) -> tuple[float, fl
     return lo, hi
 
 
-def _model_input_median(card: dict) -> float | None:
-    return (card.get("diligent") or {}).get("input_median")
+# ------------------------------------------------------------------ the source
+class DiligentSource:
+    """One DiLiGenT-MV object as a ``lumimvs.sources.Source``: its cameras, masks and photos through
+    the reader, its images by the measurement ``cfg.method``."""
 
+    def __init__(self, obj: DiligentObject, cfg: DiligentReconstructConfig):
+        self.obj, self.cfg = obj, cfg
+        self.root, self.num_views = obj.directory, obj.num_views
+        self.made_from = {"object": folder_identity(obj.directory), "model_sha256": _model_sha(cfg)}
+        if np.any(obj.dist != 0):
+            warnings.warn(f"{obj.directory / 'Calib_Results.mat'}: kc (distortion) is not zero; PatchMatch assumes "
+                          "undistorted photos and ignores it", stacklevel=3)
+        self.masks = [obj.mask(v) for v in range(obj.num_views)]
+        for v, m in enumerate(self.masks):
+            if not m.any():
+                raise LumimvsError(f"{obj.views[v].mask_path}: the mask is empty")
 
-def _feature_images(cfg: DiligentReconstructConfig, obj: DiligentObject, masks, progress: bool):
-    """Per view ``(N_v, C)`` float32 values of the masked pixels, and a JSON-able record."""
-    info: dict = {"method": cfg.method}
-    per_view = []
-    if cfg.method == "mean-photo":
-        for v in tqdm(range(obj.num_views), desc="mean photo", unit="view", disable=not progress):
-            mean = obj.photos(v).mean(axis=0)                        # (H, W, 3)
-            per_view.append((mean @ LUMA)[masks[v]][:, None])
-        return per_view, None, info
-    from lumimvs.model.network import load_model, resolve_model_dir
+    def write_features(self, rec: Path, overwrite: bool, progress: bool) -> dict:
+        fdir, mdir, masks = rec / "features", rec / "masks", self.masks
+        record = fdir / "config.json"
+        settings = self.cfg.feature_settings()
+        if record.exists() and not overwrite:
+            old = json.loads(record.read_text())
+            if "made_from" not in old:
+                raise LumimvsError(f"{record}: made by an older lumimvs, which did not record what the features were "
+                                   "made from; pass --overwrite to redo them or choose another output folder")
+            check_rerun(record, old["made_from"], self.made_from, old.get("config"), settings)
+        else:
+            per_view, pca, info = MEASUREMENTS[self.cfg.method](self.cfg, self.obj, masks, progress)
+            info.update(config=settings, made_from=self.made_from)
+            for v in range(self.num_views):
+                fmap = np.zeros((self.obj.height, self.obj.width, per_view[v].shape[1]), np.float32)
+                fmap[masks[v]] = per_view[v]
+                with atomic_path(fdir / f"{v:02d}.npy") as tmp:
+                    np.save(tmp, fmap)
+                write_png(mdir / f"{v:02d}.png", masks[v].astype(np.uint8) * 255)
+            if pca is not None:
+                pca.save(fdir / "pca.json")
+            write_json_atomic(record, info)
+        return {**self.made_from, "features": settings}
 
-    if cfg.model is None:
-        raise LumimvsError("method 'features' needs a model (--model RUN, from lumimvs diligent train)")
-    model_dir = resolve_model_dir(cfg.model)
-    device = resolve_device(cfg.device)
-    net = load_model(model_dir).to(device).eval()
-    card = net.card
-    if not net.config.raw_mode or "diligent" not in card:
-        raise LumimvsError(f"{model_dir}: not a DiLiGenT-MV model (train one with lumimvs diligent train)")
-    lights = np.asarray(card["diligent"]["lights"], dtype=int)
-    if len(lights) != net.config.raw_inputs or lights.min() < 0 or lights.max() >= 96:
-        raise LumimvsError(f"{model_dir / 'model.json'}: diligent.lights does not fit the network's {net.config.raw_inputs} inputs")
-    specs = obj.view_specs()
-    scale = 1.0
-    if cfg.match_brightness and _model_input_median(card):
-        meds = []
-        # a few views suffice (the turntable keeps the exposure), and every photo read costs time
-        for v in range(0, obj.num_views, max(1, obj.num_views // 4)):
-            ph = obj.photos(v, lights)                              # (n, H, W, 3)
-            meds.append(np.median(ph.mean(axis=0)[masks[v]]))
-        data_med = float(np.median(meds))
-        if data_med > 0:
-            scale = float(_model_input_median(card)) / data_med
-    info.update(model=str(model_dir), lights=lights.tolist(), brightness_scale=scale)
-    for v in tqdm(range(obj.num_views), desc="features", unit="view", disable=not progress):
-        ph = obj.photos(v, lights) * np.float32(scale)              # (n, H, W, 3)
-        meas = np.ascontiguousarray(ph.transpose(1, 2, 3, 0)[masks[v]])   # (N, 3, n)
-        per_view.append(transform_measurements(net, meas, specs[v], cfg.batch, device))
-    pca = fit_pca(np.concatenate(per_view), cfg.pca_components)
-    info["pca_explained_fraction"] = pca.to_dict()["explained_fraction"]
-    return [pca.transform(f) for f in per_view], pca, info
+    def intrinsics(self) -> np.ndarray:
+        return self.obj.K  # a distortion is warned about on opening
+
+    def cams_from_object(self) -> list[np.ndarray]:
+        return [v.cam_from_object for v in self.obj.views]
+
+    def patchmatch_config(self, pm: PatchMatchConfig) -> PatchMatchConfig:
+        if pm.mean_sigma is None:  # the window-mean term is not measured on DiLiGenT-MV: NCC only
+            pm = dataclasses.replace(pm, mean_sigma=0.0)
+        if pm.depth_min is None:
+            lo, hi = depth_range(self.obj, self.masks)
+            pm = dataclasses.replace(pm, depth_min=lo, depth_max=hi)
+        return pm
+
+    def colour_images(self, rec: Path) -> list[np.ndarray]:
+        colours = [self.obj.photos(v, np.arange(0, 96, 8)).mean(axis=0)  # 12 lights: enough for a colour
+                   for v in range(self.num_views)]
+        hi = float(np.percentile(np.concatenate([c[m] for c, m in zip(colours, self.masks)]), 99.5)) or 1.0
+        return [np.clip(c / hi, 0, 1) ** (1 / 2.2) for c in colours]
 
 
 def reconstruct(cfg: DiligentReconstructConfig, root: str | Path, name: str, out_dir: str | Path,
@@ -192,71 +196,12 @@ def reconstruct(cfg: DiligentReconstructConfig, root: str | Path, name: str, out
     rec = check_output_dir(out_dir)
     if (rec / "reconstruct.json").exists() and not overwrite:
         raise OutputExistsError(f"{rec}: holds a finished reconstruction; pass --overwrite to redo it")
-    obj = open_object(root, name)
-    made_from = {"object": folder_identity(obj.directory), "model_sha256": _model_sha(cfg)}
-    if np.any(obj.dist != 0):
-        warnings.warn(f"{obj.directory / 'Calib_Results.mat'}: kc (distortion) is not zero; PatchMatch assumes "
-                      "undistorted photos and ignores it", stacklevel=2)
-    V, H, W = obj.num_views, obj.height, obj.width
-    timings = {}
-    t0 = time.perf_counter()
-    masks = [obj.mask(v) for v in range(V)]
-    for v, m in enumerate(masks):
-        if not m.any():
-            raise LumimvsError(f"{obj.views[v].mask_path}: the mask is empty")
-    fdir, mdir = rec / "features", rec / "masks"
-    record = fdir / "config.json"
-    if record.exists() and not overwrite:
-        old = json.loads(record.read_text())
-        if "made_from" not in old:
-            raise LumimvsError(f"{record}: made by an older lumimvs, which did not record what the features were "
-                               "made from; pass --overwrite to redo them or choose another output folder")
-        check_rerun(record, old["made_from"], made_from, old.get("config"), cfg.feature_settings())
-    else:
-        per_view, pca, info = _feature_images(cfg, obj, masks, progress)
-        info.update(config=cfg.feature_settings(), made_from=made_from)
-        for v in range(V):
-            fmap = np.zeros((H, W, per_view[v].shape[1]), np.float32)
-            fmap[masks[v]] = per_view[v]
-            with atomic_path(fdir / f"{v:02d}.npy") as tmp:
-                np.save(tmp, fmap)
-            write_png(mdir / f"{v:02d}.png", masks[v].astype(np.uint8) * 255)
-        if pca is not None:
-            pca.save(fdir / "pca.json")
-        write_json_atomic(fdir / "config.json", info)
-    timings["features_s"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    device = resolve_device(cfg.device)
-    images, tmasks = load_feature_maps(rec, V, device)
-    cams = [v.cam_from_object for v in obj.views]
-    pm = cfg.patchmatch
-    if pm.mean_sigma is None:  # the window-mean term is not measured on DiLiGenT-MV: NCC only
-        pm = dataclasses.replace(pm, mean_sigma=0.0)
-    if pm.depth_min is None:
-        lo, hi = depth_range(obj, masks)
-        pm = dataclasses.replace(pm, depth_min=lo, depth_max=hi)
-    mvs_from = {**made_from, "features": cfg.feature_settings()}
-    final_dir = patchmatch_views(images, tmasks, obj.K, cams, pm, rec, overwrite, progress, mvs_from)
-    timings["patchmatch_s"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    maps = [read_maps(final_dir, f"{v:02d}") for v in range(V)]
-    colours = []
-    for v in range(V):
-        mean = obj.photos(v, np.arange(0, 96, 8)).mean(axis=0)     # 12 lights: enough for a colour
-        colours.append(mean)
-    hi = float(np.percentile(np.concatenate([c[m] for c, m in zip(colours, masks)]), 99.5)) or 1.0
-    colours = [np.clip(c / hi, 0, 1) ** (1 / 2.2) for c in colours]
-    pts = fuse([d for d, _ in maps], [n for _, n in maps], obj.K, cams, colours, cfg.fusion)
-    if len(pts) == 0:
-        raise LumimvsError(f"{rec}: fusion produced no points (no view pair agreed); check the depth maps in {final_dir}")
-    ply = write_points_ply(rec / "points.ply", pts.xyz, normal=pts.normal, color=pts.color, views=pts.views)
-    timings["fusion_s"] = time.perf_counter() - t0
-    write_json_atomic(rec / "reconstruct.json", {"root": str(Path(root).resolve()), "object": name, "points": len(pts),
-                                                  "depth_range_mm": [pm.depth_min, pm.depth_max],
-                                                  "timings": timings, **cfg.to_dict(), "made_from": mvs_from})
-    return ply
+    source = DiligentSource(open_object(root, name), cfg)
+    r = reconstruct_source(source, cfg.patchmatch, cfg.fusion, rec, cfg.device, overwrite, progress)
+    write_json_atomic(rec / "reconstruct.json", {"root": str(Path(root).resolve()), "object": name, "points": r.points,
+                                                  "depth_range_mm": [r.patchmatch.depth_min, r.patchmatch.depth_max],
+                                                  "timings": r.timings, **cfg.to_dict(), "made_from": r.made_from})
+    return r.ply
 
 
 # ------------------------------------------------------------------ evaluation

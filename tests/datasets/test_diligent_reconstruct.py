@@ -11,9 +11,11 @@ import torch
 from lumimvs.cli import main
 from lumimvs.datasets import reconstruct as drec
 from lumimvs.datasets.diligent_mv import open_object
+from lumimvs.datasets.measurements import raw_olat_features
 from lumimvs.evaluate.geometry import sample_mesh_surface
 from lumimvs.io.ply import read_points_ply, write_points_ply
 from lumimvs.model.network import load_model
+from lumimvs.sources import Source
 from lumimvs.train import diligent as dtrain
 
 SMALL_NET = {"sensitive_widths": [32, 32], "insensitive_pre_widths": [32, 8], "insensitive_post_widths": [32]}
@@ -38,6 +40,16 @@ def test_object_sphere_from_masks(root):
         assert lo < z.min() and z.max() < hi
 
 
+def test_an_object_is_a_source_of_the_shared_driver(root):
+    """``DiligentSource`` implements ``lumimvs.sources.Source``: ``pipeline.reconstruct_source`` runs it."""
+    obj = open_object(root, "egg")
+    src = drec.DiligentSource(obj, drec.DiligentReconstructConfig(method="mean-photo"))
+    assert isinstance(src, Source) and src.num_views == 12
+    assert len(src.cams_from_object()) == 12 and src.intrinsics().shape == (3, 3)
+    pm = src.patchmatch_config(drec.PatchMatchConfig())
+    assert pm.mean_sigma == 0.0 and (pm.depth_min, pm.depth_max) == drec.depth_range(obj, src.masks)
+
+
 def test_features_per_channel_with_brightness_match(root, tmp_path):
     cfg = dtrain.DiligentTrainConfig(root=str(root), object="egg", lights=12, steps_sensitive=0, steps_insensitive=0,
                                      steps_joint=2, k=6, network=SMALL_NET, eval_batches=2, threads=1)
@@ -48,7 +60,7 @@ def test_features_per_channel_with_brightness_match(root, tmp_path):
     obj = open_object(root, "egg")
     masks = [obj.mask(v) for v in range(obj.num_views)]
     rc = drec.DiligentReconstructConfig(model=str(tmp_path / "run"), device="cpu")
-    per_view, pca, info = drec._feature_images(rc, obj, masks, progress=False)
+    per_view, pca, info = raw_olat_features(rc, obj, masks, progress=False)
     assert len(per_view) == 12 and per_view[3].shape == (masks[3].sum(), 4)
     # the scale: the model's training median over the photos' median (views 0, 3, 6, 9)
     meds = [np.median(obj.photos(v, lights).mean(0)[masks[v]]) for v in range(0, 12, 3)]
