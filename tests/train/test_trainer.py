@@ -362,3 +362,10 @@ def test_resume_with_a_missing_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(CheckpointError, match=r"last\.pt.*no such file"):
         run(small_cfg(), out, resume=True, progress=False)
     assert (out / "log.jsonl").read_text() == log and not (out / "checkpoints" / "last.pt").exists()
+
+
+def test_randomisation_fields_are_validated_by_name():
+    for fld, val in (("led_gain_sigma", -0.1), ("view_gain_sigma", float("inf")), ("interreflection", 1.5),
+                     ("interreflection_strength", -1.0)):
+        with pytest.raises(FormatError, match=fld):
+            TrainConfig(**{fld: val}).validate()
