@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE, finite
 from lumimvs.errors import LumimvsError
 
 
@@ -51,21 +52,21 @@ def _noise_options(f):
         click.option("--noise", "noise_kind", type=click.Choice(["multiplicative", "physical"]), default=None,
                      help="Measurement noise: 'multiplicative' (train: N(1, 1 %) on the measurements, the paper's; "
                           "evaluate-model: none) or 'physical' (noisy pos/neg photos rebuilt; lumimvs.model.sensor_noise)."),
-        click.option("--full-well", type=click.FloatRange(0, min_open=True), default=None, metavar="E",
+        click.option("--full-well", type=finite(0, min_open=True), default=None, metavar="E",
                      help="Physical noise: electrons at full scale (shot noise; default 20000)."),
-        click.option("--read-noise", type=click.FloatRange(0), default=None, metavar="E",
+        click.option("--read-noise", type=finite(0), default=None, metavar="E",
                      help="Physical noise: read noise, electrons (default 3)."),
-        click.option("--headroom", type=click.FloatRange(1), default=None,
+        click.option("--headroom", type=finite(1), default=None,
                      help="Physical noise: a photo's full scale is this times its brightest value in the batch (default 1.25)."),
-        click.option("--relative-noise", type=click.FloatRange(0), default=None, metavar="SIGMA",
+        click.option("--relative-noise", type=finite(0), default=None, metavar="SIGMA",
                      help="Physical noise: per-pixel noise proportional to the value, e.g. 0.1 for a path tracer's (default 0)."),
-        click.option("--gain-noise", type=click.FloatRange(0), default=None, metavar="SIGMA",
+        click.option("--gain-noise", type=finite(0), default=None, metavar="SIGMA",
                      help="Physical noise: per-photo gain error N(1, SIGMA) (default 0)."),
-        click.option("--outlier-share", type=click.FloatRange(0, 1), default=None,
+        click.option("--outlier-share", type=finite(0, 1), default=None,
                      help="Physical noise: share of outlier pixels (default 0)."),
         click.option("--outlier-kind", type=click.Choice(["student_t", "salt"]), default=None,
                      help="Physical noise: Student-t outliers (default) or salt (the pixel reads full scale)."),
-        click.option("--outlier-scale", type=click.FloatRange(0), default=None,
+        click.option("--outlier-scale", type=finite(0), default=None,
                      help="Physical noise: scale of the Student-t outliers, of full scale (default 0.05)."),
     ]
     for opt in reversed(opts):
@@ -95,13 +96,13 @@ def _sensor_noise(noise_kind, base, values):
 def _randomisation_options(f):
     """The domain-randomisation options of the sampler shared by ``train`` and ``evaluate-model``."""
     opts = [
-        click.option("--led-gain", "led_gain_sigma", type=click.FloatRange(0), default=None, metavar="SIGMA",
+        click.option("--led-gain", "led_gain_sigma", type=finite(0), default=None, metavar="SIGMA",
                      help="LED calibration error: per-LED factors N(1, SIGMA) per batch (default 0, the paper's generator)."),
-        click.option("--view-gain", "view_gain_sigma", type=click.FloatRange(0), default=None, metavar="SIGMA",
+        click.option("--view-gain", "view_gain_sigma", type=finite(0), default=None, metavar="SIGMA",
                      help="Camera gain error per view, N(1, SIGMA) (default 0)."),
-        click.option("--interreflection", type=click.FloatRange(0, 1), default=None,
+        click.option("--interreflection", type=finite(0, 1), default=None,
                      help="Share of points given a smooth interreflection term (default 0)."),
-        click.option("--interreflection-strength", type=click.FloatRange(0), default=None,
+        click.option("--interreflection-strength", type=finite(0), default=None,
                      help="Largest strength of that term, relative to the lumitexel's mean (default 0.3)."),
     ]
     for opt in reversed(opts):
@@ -115,7 +116,7 @@ def register(cli: click.Group) -> None:
     @cli.command("train")
     @click.option("--rig", "rig_spec", metavar="PRESET|RIG.json", default=None,
                   help="Rig to train for (required for a new run; taken from the run with --resume).")
-    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder.")
+    @click.option("--out", type=OUT_DIR, required=True, help="Run folder.")
     @click.option("--steps", type=click.IntRange(min=1), default=None,
                   help="Total steps, split 1:1:3 over the phases like the paper's 100K+100K+300K "
                        "(a single-branch model: all joint). Default: the paper's 500K.")
@@ -123,21 +124,21 @@ def register(cli: click.Group) -> None:
     @click.option("--steps-insensitive", type=click.IntRange(min=0), default=None, help="Steps of phase 2 (overrides --steps).")
     @click.option("--steps-joint", type=click.IntRange(min=0), default=None, help="Steps of phase 3 (overrides --steps).")
     @click.option("--k", type=click.IntRange(min=2), default=None, help="Point pairs per batch (default 25).")
-    @click.option("--lr", type=float, default=None, help="Adam learning rate (default 1e-4).")
-    @click.option("--lam", type=float, default=None, help="Weight of the combine-layer regulariser (default 3).")
+    @click.option("--lr", type=POSITIVE, default=None, help="Adam learning rate (default 1e-4).")
+    @click.option("--lam", type=NON_NEGATIVE, default=None, help="Weight of the combine-layer regulariser (default 3).")
     @click.option("--m-sensitive", type=click.IntRange(min=0), default=None, help="Measurements of the sensitive branch (default 3).")
     @click.option("--m-insensitive", type=click.IntRange(min=0), default=None, help="Measurements of the insensitive branch (default 5).")
     @click.option("--branch", type=click.Choice(["both", "sensitive", "insensitive"]), default=None,
                   help="Train a single-branch model (Table-1 ablation); default both.")
-    @click.option("--occlusion", type=click.FloatRange(0, 1), default=None,
+    @click.option("--occlusion", type=finite(0, 1), default=None,
                   help="Share of training points self-shadowed by a random occluder (default 0, the paper's generator).")
-    @click.option("--metal-share", type=click.FloatRange(0, 1), default=None,
+    @click.option("--metal-share", type=finite(0, 1), default=None,
                   help="Share of training points given a dark, shiny, anisotropic (brushed-metal) material (default 0, the paper's generator).")
-    @click.option("--max-pair-angle", type=click.FloatRange(0, 180, min_open=True), default=None, metavar="DEG",
+    @click.option("--max-pair-angle", type=finite(0, 180, min_open=True), default=None, metavar="DEG",
                   help="Largest turntable angle between the two views of a training pair (default: any, the paper's generator).")
     @click.option("--cluster-size", type=click.IntRange(min=1), default=None,
                   help="Training points per cluster of neighbours (same material and views; default 1, the paper's generator).")
-    @click.option("--cluster-radius", type=click.FloatRange(0, min_open=True), default=None, metavar="MM",
+    @click.option("--cluster-radius", type=finite(0, min_open=True), default=None, metavar="MM",
                   help="Largest distance of a cluster's neighbours from its anchor (default 3 mm).")
     @_noise_options
     @_randomisation_options
@@ -226,15 +227,15 @@ def register(cli: click.Group) -> None:
     @click.option("--branch", type=click.Choice(["sensitive", "insensitive", "both"]), default=None,
                   help="Score one branch's code (default: the model's output).")
     @click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N].")
-    @click.option("--occlusion", type=click.FloatRange(0, 1), default=0.0, show_default=True,
+    @click.option("--occlusion", type=finite(0, 1), default=0.0, show_default=True,
                   help="Share of held-out points self-shadowed by a random occluder (0: the paper's measure).")
-    @click.option("--metal-share", type=click.FloatRange(0, 1), default=0.0, show_default=True,
+    @click.option("--metal-share", type=finite(0, 1), default=0.0, show_default=True,
                   help="Share of held-out points with a brushed-metal material (0: the paper's measure).")
-    @click.option("--max-pair-angle", type=click.FloatRange(0, 180, min_open=True), default=None, metavar="DEG",
+    @click.option("--max-pair-angle", type=finite(0, 180, min_open=True), default=None, metavar="DEG",
                   help="Largest turntable angle between the two views of a held-out pair (default: any, the paper's measure).")
     @click.option("--cluster-size", type=click.IntRange(min=1), default=1, show_default=True,
                   help="Held-out points per cluster of neighbours (1: the paper's measure; 25 / c clusters per batch).")
-    @click.option("--cluster-radius", type=click.FloatRange(0, min_open=True), default=3.0, show_default=True, metavar="MM",
+    @click.option("--cluster-radius", type=finite(0, min_open=True), default=3.0, show_default=True, metavar="MM",
                   help="Largest distance of a cluster's neighbours from its anchor.")
     @_noise_options
     @_randomisation_options
@@ -279,7 +280,7 @@ def register(cli: click.Group) -> None:
 
     @cli.command("snapshot")
     @click.option("--run", "run_dir", type=click.Path(path_type=Path), required=True, help="Training run folder.")
-    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Model folder to write.")
+    @click.option("--out", type=OUT_DIR, required=True, help="Model folder to write.")
     @click.option("--overwrite", is_flag=True, help="Replace an existing model there.")
     def snapshot_cmd(run_dir, out, overwrite):
         """Save the model of a run's latest checkpoint (usable mid-training; the run can still resume)."""
@@ -292,7 +293,7 @@ def register(cli: click.Group) -> None:
     @cli.command("patterns")
     @click.option("--model", "model_dir", default="default", show_default=True,
                   help="Model folder, a training run folder (its model/), or 'default' (the shipped model).")
-    @click.option("--out", type=click.Path(path_type=Path), required=True, help="Folder for the pattern images.")
+    @click.option("--out", type=OUT_DIR, required=True, help="Folder for the pattern images.")
     @click.option("--rig", "rig_spec", metavar="PRESET|RIG.json", default=None,
                   help="Rig (default: the model's, if it is a preset or its rig.json exists).")
     @click.option("--overwrite", is_flag=True, help="Replace existing files.")

@@ -293,9 +293,9 @@ def run(cfg: DiligentTrainConfig, out_dir: str | Path, resume: bool = False, ove
         if saved.get("dataset_fingerprint") != doc["dataset_fingerprint"]:
             raise ConfigMismatchError(f"{cfg_path}: the run was trained on other data (dataset fingerprint "
                                       f"{saved.get('dataset_fingerprint')}, now {doc['dataset_fingerprint']})")
-        if ckpt_path.exists():
-            ckpt = load_checkpoint(ckpt_path)
-            _check_same_config(ckpt_path, _comparable(ckpt["config"]), _comparable(doc["config"]), "configuration")
+        # load_checkpoint names a missing file: a resume never restarts from step 0 unnoticed
+        ckpt = load_checkpoint(ckpt_path)
+        _check_same_config(ckpt_path, _comparable(ckpt["config"]), _comparable(doc["config"]), "configuration")
     elif overwrite:
         clear_run(paths)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -110,3 +110,16 @@ def test_resume_is_exact(root, tmp_path):
     # other data or settings: refused
     with pytest.raises(dtrain.ConfigMismatchError, match="lights"):
         dtrain.run(dtrain.DiligentTrainConfig(**{**base, "lights": 12}), tmp_path / "b", resume=True, progress=False)
+
+
+def test_resume_without_a_checkpoint_is_refused(root, tmp_path):
+    from lumimvs.train.trainer import CheckpointError
+
+    base = dict(root=str(root), object="egg", lights=8, steps_sensitive=2, steps_insensitive=2, steps_joint=3,
+                k=6, network=SMALL_NET, eval_batches=2, threads=1, checkpoint_every=100)
+    cut = dtrain.run(dtrain.DiligentTrainConfig(**base), tmp_path / "b", progress=False, stop_at=3)
+    (cut / "checkpoints" / "last.pt").unlink()
+    log = (cut / "log.jsonl").read_bytes()
+    with pytest.raises(CheckpointError, match="last.pt"):
+        dtrain.run(dtrain.DiligentTrainConfig(**base), cut, resume=True, progress=False)
+    assert (cut / "log.jsonl").read_bytes() == log  # nothing rewritten
