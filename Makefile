@@ -7,14 +7,14 @@ TORCH   ?= torch==2.13.0
 STAMP   := $(VENV)/.installed
 MITSUBA := $(VENV)/.installed-mitsuba
 
-.PHONY: demo test test-fast install bench clean
+.PHONY: demo test test-fast lint install bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	# Install the pinned CPU torch first so no dependency range can pull a CUDA build.
 	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install -q "$(TORCH)"
-	$(BIN)/python -m pip install -q -e ".[dev,ray]"
+	$(BIN)/python -m pip install -q -e ".[dev,ray,mesh]"
 	touch $(STAMP)
 
 # The optional independent renderer (Mitsuba 3) for its tests; where it cannot install, they skip.
@@ -32,6 +32,9 @@ test: $(STAMP) $(MITSUBA)
 # The edit-test loop: everything but the end-to-end runs marked slow.
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
+
+lint: $(STAMP)
+	$(BIN)/ruff check lumimvs tests benchmarks
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/render_throughput.py --quick

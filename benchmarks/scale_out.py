@@ -81,13 +81,15 @@ def main() -> None:
     import ray
 
     from lumimvs.capture.format import load_capture
-    from lumimvs.capture.simulate import SimulateConfig, run as simulate
+    from lumimvs.capture.simulate import SimulateConfig
+    from lumimvs.capture.simulate import run as simulate
     from lumimvs.executors.ray_executor import RayExecutor
     from lumimvs.executors.serial import SerialExecutor
-    from lumimvs.features.transform import FeatureConfig, run as run_features
+    from lumimvs.features.transform import FeatureConfig
+    from lumimvs.features.transform import run as run_features
     from lumimvs.mvs.geometry import cams_from_object, select_source_views
-    from lumimvs.pipeline import resolve_patchmatch, with_working_volume
     from lumimvs.mvs.patchmatch import PatchMatchConfig
+    from lumimvs.pipeline import resolve_patchmatch, with_working_volume
 
     tmp = Path(tempfile.mkdtemp(prefix="scale_out_"))
     try:

@@ -114,13 +114,13 @@ def demo(out, scene, scale, views, methods, model, overwrite):
 
 # ------------------------------------------------------- stage commands
 # Each stage module with commands exposes register(cli); add one line per module here.
+from lumimvs.batch import register as _register_batch  # noqa: E402
 from lumimvs.capture.commands import register as _register_capture  # noqa: E402
+from lumimvs.datasets.commands import register as _register_diligent  # noqa: E402
+from lumimvs.evaluate.commands import register as _register_evaluate  # noqa: E402
+from lumimvs.export.commands import register as _register_export  # noqa: E402
 from lumimvs.features.commands import register as _register_features  # noqa: E402
 from lumimvs.train.commands import register as _register_train  # noqa: E402
-from lumimvs.evaluate.commands import register as _register_evaluate  # noqa: E402
-from lumimvs.datasets.commands import register as _register_diligent  # noqa: E402
-from lumimvs.export.commands import register as _register_export  # noqa: E402
-from lumimvs.batch import register as _register_batch  # noqa: E402
 
 for _register in (_register_capture, _register_features, _register_train, _register_evaluate, _register_diligent,
                   _register_export, _register_batch):

@@ -207,10 +207,9 @@ def draw_inputs(capture_dir: Path, rec_root: Path, methods, out: Path, view: int
 
 
 def draw_depths(capture_dir: Path, rec_root: Path, methods, out: Path, view: int = 0) -> Path:
-    from lumimvs.mvs.maps import read_maps
-
     from lumimvs.capture.format import load_capture
     from lumimvs.features.transform import view_mask
+    from lumimvs.mvs.maps import read_maps
 
     box = object_box(capture_dir, view)
     n_obj = max(1, int(view_mask(load_capture(capture_dir), view).sum()))
@@ -249,6 +248,7 @@ def draw_clouds(capture_dir: Path, results: dict, out: Path, tau: float = 1.0, v
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from lumimvs.capture.format import load_capture
     from lumimvs.evaluate.against_gt import ground_truth
     from lumimvs.io.files import atomic_path

@@ -34,9 +34,9 @@ from lumimvs.features.registry import VIEW_INVARIANT_MEAN_SIGMA, get_method
 from lumimvs.features.transform import FeatureConfig, resolve_device
 from lumimvs.features.transform import run as run_features
 from lumimvs.io.files import check_output_dir, load_npy, write_json_atomic
-from lumimvs.io.provenance import check_rerun
 from lumimvs.io.images import read_image
 from lumimvs.io.ply import write_points_ply
+from lumimvs.io.provenance import check_rerun
 from lumimvs.mvs.fusion import FusionConfig, fuse
 from lumimvs.mvs.geometry import cams_from_object
 from lumimvs.mvs.maps import read_maps, write_maps

@@ -47,7 +47,7 @@ class PairSet:
     """Per point the indices of the other points within the neighbour radius."""
 
     @classmethod
-    def build(cls, meas, ok, theta, xyz, radius) -> "PairSet":
+    def build(cls, meas, ok, theta, xyz, radius) -> PairSet:
         """``radius``: ``(P,)`` mm per point (neighbour radius)."""
         tree = cKDTree(xyz)
         nb = [np.array([j for j in tree.query_ball_point(xyz[i], float(radius[i])) if j != i], np.int64)

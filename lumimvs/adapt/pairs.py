@@ -44,7 +44,7 @@ class Correspondences:
     def views_per_point(self) -> np.ndarray:
         return self.ok.sum(axis=1)
 
-    def take(self, idx: np.ndarray) -> "Correspondences":
+    def take(self, idx: np.ndarray) -> Correspondences:
         return Correspondences(self.xyz[idx], self.ok[idx], self.rows[idx], self.cols[idx], self.footprint[idx])
 
 

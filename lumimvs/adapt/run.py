@@ -33,14 +33,14 @@ import numpy as np
 from lumimvs.adapt import pairs as P
 from lumimvs.adapt.config import AdaptConfig
 from lumimvs.adapt.finetune import PairSet, finetune
+from lumimvs.adapt.method import NAME as ADAPTED_METHOD
 from lumimvs.capture.format import load_capture
 from lumimvs.errors import LumimvsError
-from lumimvs.adapt.method import NAME as ADAPTED_METHOD
 from lumimvs.features.transform import ScreenedCapture, resolve_device
 from lumimvs.io.files import atomic_path, check_output_dir, write_json_atomic
 from lumimvs.io.provenance import capture_identity, check_rerun
-from lumimvs.mvs.geometry import cams_from_object
 from lumimvs.model.network import load_model, read_model_card, resolve_model_dir, save_model
+from lumimvs.mvs.geometry import cams_from_object
 
 ADAPT_FORMAT = "lumimvs.adapt"
 
@@ -88,7 +88,8 @@ def round_cfg(recon_cfg, model_dir: Path):
 def adapt(capture_dir, rec_dir, recon_cfg, cfg: AdaptConfig, overwrite: bool = False, progress: bool = True) -> AdaptResult:
     """Adapt the network of ``recon_cfg.features`` to the capture, reconstructing into ``rec_dir``
     (module docstring). The unadapted reconstruction is made (or resumed) first, by ``pipeline.run``."""
-    from lumimvs.pipeline import features_identity, run as reconstruct
+    from lumimvs.pipeline import features_identity
+    from lumimvs.pipeline import run as reconstruct
 
     cfg.validate()
     if recon_cfg.features.method != "features":

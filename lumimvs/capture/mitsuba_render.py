@@ -244,7 +244,7 @@ class MitsubaLightstage:
         items: dict[str, Any] = {"type": "scene",
                                  "integrator": {"type": "path", "max_depth": int(max_depth), "hide_emitters": True}}
         half = n * self.pitch / 2
-        for f, (idx, c, u, v, nrm) in enumerate(self.faces):
+        for f, (_idx, c, u, v, nrm) in enumerate(self.faces):
             corners = np.array([c + half * (su * u + sv * v) for su, sv in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
             uv = np.array([[0.0, 0], [1, 0], [1, 1], [0, 1]])
             tris = np.array([[0, 1, 2], [0, 2, 3]])

@@ -97,9 +97,7 @@ class SimulateConfig:
 
 # ----------------------------------------------------------------- patterns
 def _model_patterns(model_dir: str | None, rig: Rig) -> tuple[np.ndarray, dict]:
-    from lumimvs.model.network import load_model, read_model_card
-
-    from lumimvs.model.network import resolve_model_dir
+    from lumimvs.model.network import load_model, read_model_card, resolve_model_dir
 
     model_dir = resolve_model_dir(model_dir)
     net = load_model(model_dir, rig=rig)

@@ -159,7 +159,8 @@ def register(cli: click.Group) -> None:
     def reconstruct(root, obj_name, out, method, model, pca_components, no_brightness_match, window_radius, iterations,
                     source_views, top_k, min_pixels, device, overwrite, quiet):
         """Photos -> images (features + PCA, or the mean photo) -> PatchMatch -> fusion -> OUT/points.ply."""
-        from lumimvs.datasets.reconstruct import DiligentReconstructConfig, reconstruct as run_rec
+        from lumimvs.datasets.reconstruct import DiligentReconstructConfig
+        from lumimvs.datasets.reconstruct import reconstruct as run_rec
         from lumimvs.mvs.fusion import FusionConfig
         from lumimvs.mvs.patchmatch import PatchMatchConfig
 

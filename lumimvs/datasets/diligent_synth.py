@@ -30,8 +30,16 @@ import numpy as np
 
 from lumimvs.capture.scenes import Scene, load_scene
 from lumimvs.datasets.diligent_mv import (
-    CALIB_FILE, LIGHT_DIR_FILE, LIGHT_INT_FILE, MASK_FILE, MESH_FILE, N_LIGHTS, PHOTO_MAX,
-    photo_name, ps_to_opencv, view_dir_name,
+    CALIB_FILE,
+    LIGHT_DIR_FILE,
+    LIGHT_INT_FILE,
+    MASK_FILE,
+    MESH_FILE,
+    N_LIGHTS,
+    PHOTO_MAX,
+    photo_name,
+    ps_to_opencv,
+    view_dir_name,
 )
 from lumimvs.errors import LumimvsError
 from lumimvs.io.files import OutputExistsError, atomic_path, write_text_atomic
@@ -175,7 +183,7 @@ def _fmt_rows(a: np.ndarray) -> str:
     return "".join(" ".join(f"{x:.17g}" for x in row) + "\n" for row in a)
 
 
-def write_object(out_root: str | Path, name: str, cfg: SynthConfig = SynthConfig(), overwrite: bool = False,
+def write_object(out_root: str | Path, name: str, cfg: SynthConfig | None = None, overwrite: bool = False,
                  progress: bool = True, stats: dict | None = None) -> Path:
     """Render ``cfg.scene`` into ``out_root/mvpmsData/<name>PNG`` in the DiLiGenT-MV layout.
 
@@ -183,6 +191,7 @@ def write_object(out_root: str | Path, name: str, cfg: SynthConfig = SynthConfig
     when complete, so an interrupted run never leaves a folder that reads as a finished object.
     Refuses an existing object folder unless ``overwrite``. ``stats`` receives timings.
     """
+    cfg = cfg if cfg is not None else SynthConfig()
     import scipy.io
     from tqdm import tqdm
 

@@ -41,8 +41,8 @@ from lumimvs.datasets.diligent_mv import DiligentObject, open_object
 from lumimvs.datasets.measurements import MEASUREMENTS, METHODS  # noqa: F401 (METHODS: the --method choices)
 from lumimvs.errors import LumimvsError
 from lumimvs.io.files import OutputExistsError, atomic_path, check_output_dir, write_json_atomic
-from lumimvs.io.provenance import check_rerun, folder_identity
 from lumimvs.io.images import write_png
+from lumimvs.io.provenance import check_rerun, folder_identity
 from lumimvs.mvs.fusion import FusionConfig
 from lumimvs.mvs.patchmatch import PatchMatchConfig
 from lumimvs.pipeline import reconstruct_source

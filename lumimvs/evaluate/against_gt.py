@@ -8,19 +8,26 @@ parts no camera sees do not count against the reconstruction.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from pathlib import Path
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
 from lumimvs.errors import FormatError
-from lumimvs.evaluate.geometry import (as_points, evaluate_points, metrics_from_distances, sample_mesh_surface, write_error_ply,
-                                       write_histogram)
+from lumimvs.evaluate.geometry import (
+    as_points,
+    evaluate_points,
+    metrics_from_distances,
+    sample_mesh_surface,
+    write_error_ply,
+    write_histogram,
+)
 from lumimvs.io.files import OutputExistsError, check_output_dir, write_json_atomic
-from lumimvs.io.provenance import file_sha256, folder_identity
 from lumimvs.io.ply import read_points_ply
+from lumimvs.io.provenance import file_sha256, folder_identity
 
 
 class GroundTruth(NamedTuple):

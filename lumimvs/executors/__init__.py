@@ -15,7 +15,7 @@ ray`` reaches ``pipeline.patchmatch_views`` without every function in between pa
 from __future__ import annotations
 
 import contextlib
-from typing import Iterator
+from collections.abc import Iterator
 
 from lumimvs.errors import LumimvsError
 from lumimvs.executors.base import Executor, Future, set_threads

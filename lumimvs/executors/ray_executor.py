@@ -7,7 +7,8 @@ others run to the end and ``gather`` then raises the first error."""
 from __future__ import annotations
 
 import os
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from tqdm import tqdm
 

@@ -3,7 +3,8 @@ submitted before the tasks that need it), the first failure raised at once."""
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from tqdm import tqdm
 

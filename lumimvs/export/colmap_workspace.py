@@ -10,7 +10,6 @@ see them).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np

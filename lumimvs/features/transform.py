@@ -31,8 +31,9 @@ from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.features.pca import PCA, fit_pca
 from lumimvs.features.registry import get_method, method_names
 from lumimvs.io.files import atomic_path, check_output_dir, load_npy, write_json_atomic
-from lumimvs.io.provenance import capture_identity, check_rerun
 from lumimvs.io.images import write_png
+from lumimvs.io.provenance import capture_identity, check_rerun
+
 
 @dataclass
 class FeatureConfig:
@@ -65,7 +66,8 @@ class FeatureConfig:
 
     def validate(self) -> None:
         """``LumimvsError`` naming the field for a value the command line would refuse too."""
-        from lumimvs.cli_types import BATCH, NON_NEGATIVE, PCA as PCA_RANGE, check_number
+        from lumimvs.cli_types import BATCH, NON_NEGATIVE, check_number
+        from lumimvs.cli_types import PCA as PCA_RANGE
 
         if self.method not in method_names():
             raise LumimvsError(f"unknown method {self.method!r}; use one of {', '.join(method_names())}")
@@ -87,7 +89,7 @@ class ScreenedCapture(Capture):
     saturated: dict
 
     @classmethod
-    def of(cls, capture: Capture) -> "ScreenedCapture":
+    def of(cls, capture: Capture) -> ScreenedCapture:
         out = cls(**{f.name: getattr(capture, f.name) for f in dataclasses.fields(capture)})
         out.saturated = {}
         return out

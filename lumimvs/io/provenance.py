@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 from lumimvs.errors import LumimvsError
 from lumimvs.io.files import settings_changes

@@ -202,7 +202,7 @@ class NetworkConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "NetworkConfig":
+    def from_dict(cls, d: dict[str, Any]) -> NetworkConfig:
         if not isinstance(d, dict):
             raise FormatError("<network config>", None, "expected an object")
         known = {f.name for f in dataclasses.fields(cls)}
@@ -252,7 +252,7 @@ class MLPLayers:
     act_last: bool
 
     @classmethod
-    def of(cls, seq: nn.Sequential) -> "MLPLayers":
+    def of(cls, seq: nn.Sequential) -> MLPLayers:
         mods = list(seq)
         linears = tuple(m for m in mods if isinstance(m, nn.Linear))
         acts = [m for m in mods if isinstance(m, nn.LeakyReLU)]

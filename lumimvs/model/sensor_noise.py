@@ -104,7 +104,7 @@ class SensorNoiseConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: Any, source: str = "<sensor noise config>") -> "SensorNoiseConfig":
+    def from_dict(cls, d: Any, source: str = "<sensor noise config>") -> SensorNoiseConfig:
         if isinstance(d, SensorNoiseConfig):
             return d
         if not isinstance(d, dict):

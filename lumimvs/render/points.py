@@ -44,13 +44,13 @@ class SurfacePoints:
         rd = np.asarray(self.rho_d)
         return rd[:, None] if rd.ndim == 1 else rd
 
-    def rotated(self, theta) -> "SurfacePoints":
+    def rotated(self, theta) -> SurfacePoints:
         """The points turned by the turntable: ``Rz(theta) @ x``; ``theta`` scalar or ``(P,)``."""
         R = rotation_z(np.broadcast_to(np.asarray(theta, dtype=np.float64), (len(self),)))
         rot = lambda v: np.einsum("pij,pj->pi", R, v)  # noqa: E731
         return SurfacePoints(rot(self.position), rot(self.normal), rot(self.tangent),
                              self.rho_d, self.rho_s, self.alpha_x, self.alpha_y)
 
-    def take(self, idx) -> "SurfacePoints":
+    def take(self, idx) -> SurfacePoints:
         return SurfacePoints(*(np.asarray(getattr(self, f))[idx] for f in
                                ("position", "normal", "tangent", "rho_d", "rho_s", "alpha_x", "alpha_y")))

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lumimvs.render.kernels import hide_cap_kernel
-from lumimvs.render.lumitexel import rig_cache, render_lumitexels
+from lumimvs.render.lumitexel import render_lumitexels, rig_cache
 from lumimvs.render.points import SurfacePoints
 from lumimvs.rig.rig import Rig
 from lumimvs.rig.turntable import rotation_z

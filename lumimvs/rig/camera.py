@@ -106,7 +106,7 @@ class Camera:
         d_world = d_cam @ self.world_from_cam[:3, :3].T
         return self.center, d_world
 
-    def scaled(self, scale: float) -> "Camera":
+    def scaled(self, scale: float) -> Camera:
         """The same camera with the image resampled by ``scale`` (pixel-centre convention kept).
 
         A scale that is not a finite positive number, or gives an image under 1 pixel or over
@@ -153,7 +153,7 @@ class Camera:
         }
 
     @classmethod
-    def from_dict(cls, d, source=None, where: str = "camera") -> "Camera":
+    def from_dict(cls, d, source=None, where: str = "camera") -> Camera:
         from lumimvs.rig.validate import matrix, positive_int, require, unknown_keys
 
         require(d, (), source, where)

@@ -66,7 +66,7 @@ class AngularProfile:
         return {"type": "table", "angles_deg": list(self.angles_deg), "values": list(self.values)}
 
     @classmethod
-    def from_dict(cls, d: Any, source=None, where: str = "leds.profile") -> "AngularProfile":
+    def from_dict(cls, d: Any, source=None, where: str = "leds.profile") -> AngularProfile:
         if not isinstance(d, dict):
             raise RigError(source, where, f"expected an object, got {type(d).__name__}")
         from lumimvs.rig.validate import unknown_keys

@@ -85,7 +85,7 @@ class Rig:
         }
 
     @classmethod
-    def from_dict(cls, d, source=None, base_dir: Path | None = None) -> "Rig":
+    def from_dict(cls, d, source=None, base_dir: Path | None = None) -> Rig:
         """Build a rig from its JSON document; every problem raises ``RigError`` naming the field."""
         require(d, (), source, "")
         unknown_keys(d, RIG_KEYS, source, "")
@@ -182,7 +182,7 @@ class Rig:
         return write_json_atomic(path, self.to_dict())
 
     @classmethod
-    def load(cls, path: str | Path) -> "Rig":
+    def load(cls, path: str | Path) -> Rig:
         path = Path(path)
         if not path.is_file():
             raise RigError(path, None, "no such file")
@@ -211,7 +211,7 @@ class Rig:
         blob = json.dumps(physics, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
-    def scaled(self, scale: float) -> "Rig":
+    def scaled(self, scale: float) -> Rig:
         """The same rig with the camera image resampled by ``scale``."""
         return Rig(self.leds, self.camera.scaled(scale), self.turntable, self.working_volume.copy(),
                    self.radiometric_scale, self.name)

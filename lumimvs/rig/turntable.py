@@ -35,7 +35,7 @@ class Turntable:
         self.angles = np.asarray(self.angles, dtype=np.float64).reshape(-1)
 
     @classmethod
-    def uniform(cls, num_views: int) -> "Turntable":
+    def uniform(cls, num_views: int) -> Turntable:
         """``num_views`` views at ``theta_i = 2 pi i / num_views``; 1 to ``MAX_VIEWS`` views (a
         ``RigError`` naming ``--views`` otherwise: a typo must not allocate per view)."""
         from lumimvs.errors import RigError

@@ -102,7 +102,7 @@ class DiligentSetup:
     lights: np.ndarray       # (n,) 0-based indices into the dataset's 96 lights
 
     @classmethod
-    def from_object(cls, obj: DiligentObject, n_lights: int = 96) -> "DiligentSetup":
+    def from_object(cls, obj: DiligentObject, n_lights: int = 96) -> DiligentSetup:
         from lumimvs.datasets.reconstruct import object_sphere
 
         idx = light_subset(obj.views[0].light_dirs, n_lights)
@@ -201,7 +201,7 @@ class DiligentTrainConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any], source: str = "<diligent train config>") -> "DiligentTrainConfig":
+    def from_dict(cls, d: dict[str, Any], source: str = "<diligent train config>") -> DiligentTrainConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         if not isinstance(d, dict):
             raise FormatError(source, None, "expected an object")

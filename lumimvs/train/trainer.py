@@ -61,7 +61,6 @@ from lumimvs.io.files import (
     write_text_atomic,
 )
 from lumimvs.model.loss import e1_loss, total_loss
-from lumimvs.model.sensor_noise import SensorNoiseConfig
 from lumimvs.model.network import (
     FeatureNet,
     NetworkConfig,
@@ -69,6 +68,7 @@ from lumimvs.model.network import (
     resolve_model_dir,
     save_model,
 )
+from lumimvs.model.sensor_noise import SensorNoiseConfig
 from lumimvs.render.sampling import SamplingConfig, sample_training_batch
 from lumimvs.train.evaluate import DEFAULT_BATCHES, EVAL_SEED, evaluate_model
 

@@ -10,16 +10,19 @@ from lumimvs.adapt import AdaptConfig, adapt
 from lumimvs.adapt import pairs as P
 from lumimvs.adapt.finetune import PairSet, finetune
 from lumimvs.capture.format import load_capture
-from lumimvs.capture.simulate import SimulateConfig, run as simulate
+from lumimvs.capture.simulate import SimulateConfig
+from lumimvs.capture.simulate import run as simulate
 from lumimvs.cli import main
 from lumimvs.errors import LumimvsError
 from lumimvs.features.pca import PCA
-from lumimvs.features.transform import FeatureConfig, run as run_features, transform_measurements
+from lumimvs.features.transform import FeatureConfig, transform_measurements
+from lumimvs.features.transform import run as run_features
 from lumimvs.io.ply import read_points_ply
 from lumimvs.model import load_model, save_model
 from lumimvs.mvs.patchmatch import PatchMatchConfig
 from lumimvs.pipeline import ReconstructConfig, cams_from_object
-from lumimvs.train.trainer import TrainConfig, run as train
+from lumimvs.train.trainer import TrainConfig
+from lumimvs.train.trainer import run as train
 
 FAST = AdaptConfig(steps=40, eval_every=10, patience=10, heldout_batches=4, generator_k=8, min_points=50, lr=3e-4)
 

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 import trimesh
+from helpers import SMALL_CAPTURE
 from scipy.spatial import cKDTree
 
 from lumimvs.baselines.oracle import object_points, oracle_image
@@ -9,8 +10,6 @@ from lumimvs.capture.scenes import load_scene
 from lumimvs.capture.simulate import SimulateConfig, run
 from lumimvs.errors import FormatError
 from lumimvs.pipeline import cams_from_object
-
-from helpers import SMALL_CAPTURE
 
 
 def test_oracle_points_are_the_surface_and_the_same_in_every_view(tmp_path):

@@ -1,8 +1,7 @@
 import pytest
-
 from helpers import SMALL_CAPTURE as SMALL
-from lumimvs.capture.simulate import SimulateConfig, run
 
+from lumimvs.capture.simulate import SimulateConfig, run
 
 
 @pytest.fixture(scope="session")

@@ -3,6 +3,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from helpers import SMALL_CAPTURE as SMALL
 
 from lumimvs.capture.format import load_capture
 from lumimvs.capture.scenes import load_scene
@@ -10,8 +11,6 @@ from lumimvs.capture.simulate import SimulateConfig, build_pattern_sets, render_
 from lumimvs.model import FeatureNet, NetworkConfig, save_model
 from lumimvs.render import SurfacePoints, render_lumitexels
 from lumimvs.rig import get_preset, rotation_z
-
-from helpers import SMALL_CAPTURE as SMALL
 
 
 def _points_from_gt(cap, v):

@@ -12,7 +12,11 @@ import scipy.io
 from lumimvs.capture.scenes import load_scene
 from lumimvs.datasets import diligent_synth as synth
 from lumimvs.datasets.diligent_mv import (
-    RotationWarning, open_object, photo_name, ps_to_opencv, turntable_angles,
+    RotationWarning,
+    open_object,
+    photo_name,
+    ps_to_opencv,
+    turntable_angles,
 )
 from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.io.files import OutputExistsError
@@ -243,8 +247,9 @@ def test_rotations_repaired_or_refused(blob_root, tmp_path):
 
 
 def test_turntable_angles_known_answer():
-    from lumimvs.rig.turntable import rotation_z
     from scipy.spatial.transform import Rotation
+
+    from lumimvs.rig.turntable import rotation_z
 
     tilt = Rotation.from_rotvec([0.3, -0.2, 0.1]).as_matrix()
     th = np.array([0.0, 0.4, 2.0, 3.5, 5.9])

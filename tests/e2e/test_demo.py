@@ -1,8 +1,9 @@
 """The demo pipeline end to end on a tiny configuration: the learned features beat full-on photos
 in completeness on the textureless glossy scene."""
 
-import pytest
 import json
+
+import pytest
 
 from lumimvs.cli import main
 from lumimvs.demo import DemoConfig, run_demo

@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from lumimvs.capture.simulate import SimulateConfig, run as simulate
+from lumimvs.capture.simulate import SimulateConfig
+from lumimvs.capture.simulate import run as simulate
 from lumimvs.cli import main
 from lumimvs.errors import LumimvsError
 from lumimvs.evaluate.against_gt import evaluate_reconstruction

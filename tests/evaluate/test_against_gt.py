@@ -1,15 +1,14 @@
-import pytest
 import os
 
 import numpy as np
+import pytest
+from helpers import SMALL_CAPTURE
 from scipy.spatial import cKDTree
 
 from lumimvs.capture.simulate import SimulateConfig, run
 from lumimvs.evaluate.against_gt import evaluate_reconstruction, ground_truth
 from lumimvs.evaluate.geometry import evaluate_points
 from lumimvs.io.ply import read_ply, read_points_ply, write_points_ply
-
-from helpers import SMALL_CAPTURE
 
 
 @pytest.mark.slow

@@ -2,15 +2,13 @@
 
 import json
 
-import numpy as np
 import pytest
+from helpers import SMALL_CAPTURE
 
 from lumimvs.capture.simulate import SimulateConfig, run
 from lumimvs.cli import main
 from lumimvs.evaluate.against_gt import OUTPUTS, ground_truth
 from lumimvs.io.ply import write_points_ply
-
-from helpers import SMALL_CAPTURE
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,6 @@
 
 import pytest
 import torch
-
 from executor_helpers import pm_config
 
 
@@ -10,7 +9,8 @@ from executor_helpers import pm_config
 def egg_captures(tmp_path_factory):
     """Three captures of the painted egg (8, 10, 12 views of 123 x 90 pixels) and their serial
     reconstructions: ``[(capture, rec), ...]``."""
-    from lumimvs.capture.simulate import SimulateConfig, run as simulate
+    from lumimvs.capture.simulate import SimulateConfig
+    from lumimvs.capture.simulate import run as simulate
     from lumimvs.pipeline import run
 
     root = tmp_path_factory.mktemp("executors")

@@ -9,8 +9,9 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from lumimvs.cli import main  # noqa: E402
 from executor_helpers import PM_ARGS, outputs  # noqa: E402
+
+from lumimvs.cli import main  # noqa: E402
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -9,7 +9,8 @@ import torch
 def small_rec(tmp_path_factory):
     """``(capture, rec)``: the painted egg (textured, so full-on stereo matches it) seen by 12 views
     of 123 x 90 pixels, reconstructed with ``--method fullon`` (~20 s on 2 cores)."""
-    from lumimvs.capture.simulate import SimulateConfig, run as simulate
+    from lumimvs.capture.simulate import SimulateConfig
+    from lumimvs.capture.simulate import run as simulate
     from lumimvs.features.transform import FeatureConfig
     from lumimvs.pipeline import ReconstructConfig, run
 

@@ -6,14 +6,14 @@ import shutil
 import numpy as np
 import pytest
 import trimesh
-from scipy.spatial import cKDTree
 from scipy.linalg import rq
 from scipy.ndimage import binary_dilation
+from scipy.spatial import cKDTree
 
+from lumimvs.capture.format import load_capture
 from lumimvs.cli import main
 from lumimvs.export.idr import decode_normals_rnb, write_exr
 from lumimvs.export.source import cams_from_object
-from lumimvs.capture.format import load_capture
 from lumimvs.io.images import read_image
 
 

@@ -9,7 +9,8 @@ import pytest
 import tifffile
 
 from lumimvs.capture.format import load_capture
-from lumimvs.capture.simulate import SimulateConfig, run as simulate
+from lumimvs.capture.simulate import SimulateConfig
+from lumimvs.capture.simulate import run as simulate
 from lumimvs.cli import main
 from lumimvs.errors import LumimvsError
 from lumimvs.features.transform import FeatureConfig, run

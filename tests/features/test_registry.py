@@ -8,8 +8,15 @@ import pytest
 
 from lumimvs.cli import main
 from lumimvs.errors import LumimvsError
-from lumimvs.features.registry import (VIEW_INVARIANT_MEAN_SIGMA, FeatureMethod, MethodChoice, get_method,
-                                       method_names, register, unregister)
+from lumimvs.features.registry import (
+    VIEW_INVARIANT_MEAN_SIGMA,
+    FeatureMethod,
+    MethodChoice,
+    get_method,
+    method_names,
+    register,
+    unregister,
+)
 from lumimvs.features.transform import FeatureConfig
 from lumimvs.mvs.patchmatch import PatchMatchConfig
 from lumimvs.pipeline import resolve_patchmatch
@@ -57,7 +64,8 @@ def test_a_registered_method_is_a_choice(gradient):
 
 @pytest.fixture(scope="module")
 def small_capture(tmp_path_factory):
-    from lumimvs.capture.simulate import SimulateConfig, run as simulate
+    from lumimvs.capture.simulate import SimulateConfig
+    from lumimvs.capture.simulate import run as simulate
 
     out = tmp_path_factory.mktemp("registry") / "egg"
     simulate(SimulateConfig(scene="painted-egg", rig="lightstage-lite", scale=1 / 32, views=12, supersample=1,

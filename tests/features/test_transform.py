@@ -3,15 +3,15 @@ import json
 import numpy as np
 import pytest
 import torch
+from helpers import SMALL_CAPTURE
 
 from lumimvs.capture.format import load_capture
-from lumimvs.capture.simulate import SimulateConfig, run as simulate
+from lumimvs.capture.simulate import SimulateConfig
+from lumimvs.capture.simulate import run as simulate
 from lumimvs.errors import LumimvsError
 from lumimvs.features.transform import FeatureConfig, estimate_mask, otsu_threshold, run
 from lumimvs.model import FeatureNet, NetworkConfig, load_model, save_model
 from lumimvs.rig import get_preset
-
-from helpers import SMALL_CAPTURE
 
 
 @pytest.fixture(scope="module")

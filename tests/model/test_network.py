@@ -9,8 +9,15 @@ from torch import nn
 
 from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.model.loss import total_loss
-from lumimvs.model.network import (FeatureNet, NetworkConfig, RigMismatchError, load_model, read_model_card,
-                                   save_model, view_spec_from_angle)
+from lumimvs.model.network import (
+    FeatureNet,
+    NetworkConfig,
+    RigMismatchError,
+    load_model,
+    read_model_card,
+    save_model,
+    view_spec_from_angle,
+)
 
 torch.set_num_threads(1)
 

@@ -8,8 +8,14 @@ import pytest
 import torch
 
 from lumimvs.errors import LumimvsError
-from lumimvs.model.patterns import (PatternLayer, export_patterns, load_exported_patterns, multiplicative_noise,
-                                    rebuild_measurements, split_patterns)
+from lumimvs.model.patterns import (
+    PatternLayer,
+    export_patterns,
+    load_exported_patterns,
+    multiplicative_noise,
+    rebuild_measurements,
+    split_patterns,
+)
 from lumimvs.rig.layout import BoxLayout
 
 torch.set_num_threads(1)

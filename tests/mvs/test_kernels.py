@@ -8,8 +8,7 @@ import torch
 from mvs_scenes import plane_scene
 
 from lumimvs.errors import LumimvsError
-from lumimvs.mvs import PatchMatchConfig, run_patchmatch
-from lumimvs.mvs import cost_torch
+from lumimvs.mvs import PatchMatchConfig, cost_torch, run_patchmatch
 from lumimvs.mvs import kernels as kn
 from lumimvs.mvs import patchmatch as pm
 from lumimvs.mvs.reference import reference_multiview_cost, reference_source_cost

@@ -2,7 +2,6 @@
 traceback, no existing file changed."""
 
 import pytest
-
 from cases import CASES, describe, run_case
 
 

@@ -1,7 +1,6 @@
 """Loader fuzz (issue 17): 1,000 mutated documents per loader; only ``LumimvsError`` may escape."""
 
 import pytest
-
 from fuzz import LOADERS, fuzz
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
-
 from helpers import random_points
+
 from lumimvs.render import SurfacePoints, render_lumitexels
 from lumimvs.rig import AngularProfile, Camera, LedArray, Rig, Turntable, get_preset, rotation_z
 

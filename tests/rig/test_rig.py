@@ -3,8 +3,8 @@ import json
 
 import numpy as np
 import pytest
-
 from helpers import random_points
+
 from lumimvs.errors import RigError
 from lumimvs.render import render_lumitexels
 from lumimvs.rig import AngularProfile, Camera, LedArray, Rig, Turntable, get_preset, load_rig
