@@ -318,7 +318,8 @@ def run(cfg: DiligentTrainConfig, out_dir: str | Path, resume: bool = False, ove
     step = train_phases(net, cfg, phase_steps, draw, step=step, ckpt_phase=ckpt_phase, opt_state=opt_state,
                         rng=rng, noise_gen=noise_gen, ckpt_path=ckpt_path, log_path=log_path,
                         ckpt_extra={"config": doc["config"], "dataset_fingerprint": doc["dataset_fingerprint"]},
-                        stop_at=stop_at, device=device, progress=progress, desc=f"train {cfg.object}")
+                        stop_at=stop_at, device=device, progress=progress, desc=f"train {cfg.object}",
+                        log_window=(ckpt or {}).get("log_window"))
     if step < total:
         return out_dir
 

@@ -549,7 +549,8 @@ def trim_log(log_path: Path, step: int, resume: bool) -> None:
 
 def train_phases(net: FeatureNet, cfg, phase_steps: dict[str, int], draw, *, step: int, ckpt_phase: str | None,
                  opt_state, rng: np.random.Generator, noise_gen: torch.Generator, ckpt_path: Path, log_path: Path,
-                 ckpt_extra: dict[str, Any], stop_at: int | None, device, progress: bool, desc: str) -> int:
+                 ckpt_extra: dict[str, Any], stop_at: int | None, device, progress: bool, desc: str,
+                 log_window: list | None = None) -> int:
     """The phase loop every trainer shares; returns the step reached.
 
     Runs the phases of ``PHASES`` (``phase_steps`` each, one global step count) from ``step`` to the
@@ -575,6 +576,8 @@ def train_phases(net: FeatureNet, cfg, phase_steps: dict[str, int], draw, *, ste
             "model": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
             "optimizer": None if opt is None else opt.state_dict(),
             "numpy_rng": rng.bit_generator.state, "noise_rng": noise_gen.get_state(),
+            # the log record being summed, so that a resumed run writes the records of an uninterrupted one
+            "log_window": [win_loss, win_main, win_n],
             "saved": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         })
 
@@ -583,7 +586,8 @@ def train_phases(net: FeatureNet, cfg, phase_steps: dict[str, int], draw, *, ste
         from tqdm import tqdm
 
         bar = tqdm(total=total, initial=step, unit="step", dynamic_ncols=True, desc=desc)
-    win_loss, win_main, win_n, win_t0 = 0.0, 0.0, 0, time.perf_counter()
+    win_loss, win_main, win_n = log_window if log_window else (0.0, 0.0, 0)
+    win_t0 = time.perf_counter()
     try:
         with _DeferredInterrupt() as intr, open(log_path, "a") as log:
             for ph in PHASES:
@@ -715,7 +719,8 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
     step = train_phases(net, cfg, phase_steps, draw, step=step, ckpt_phase=ckpt_phase, opt_state=opt_state,
                         rng=rng, noise_gen=noise_gen, ckpt_path=ckpt_path, log_path=log_path,
                         ckpt_extra={"config": doc["config"], "rig_fingerprint": doc["rig_fingerprint"]},
-                        stop_at=stop_at, device=device, progress=progress, desc="train")
+                        stop_at=stop_at, device=device, progress=progress, desc="train",
+                        log_window=(ckpt or {}).get("log_window"))
     if step < total:
         return out_dir
 

@@ -47,6 +47,26 @@ def _strip(x):
     return x
 
 
+def _checkpoint_bytes(path: Path) -> bytes:
+    """A training checkpoint's content without its save time, canonically serialised (dict keys sorted,
+    tensors as dtype, shape and raw bytes): pickle's bytes also depend on which objects are shared."""
+    import torch
+
+    from lumimvs.train.trainer import load_checkpoint
+
+    def canon(x) -> bytes:
+        if isinstance(x, dict):
+            return b"{" + b",".join(repr(k).encode() + b":" + canon(x[k]) for k in sorted(x, key=repr)) + b"}"
+        if isinstance(x, (list, tuple)):
+            return b"[" + b",".join(canon(v) for v in x) + b"]"
+        if isinstance(x, torch.Tensor):
+            t = x.detach().cpu().contiguous()
+            return f"T{t.dtype}{tuple(t.shape)}".encode() + t.reshape(-1).view(torch.uint8).numpy().tobytes()
+        return repr(x).encode()
+
+    return canon({k: v for k, v in load_checkpoint(path).items() if k != "saved"})
+
+
 def _digest(folder: Path) -> dict[str, str]:
     """Content of every file under ``folder``; JSON without its volatile keys; temporary files are an error."""
     out = {}
@@ -58,6 +78,8 @@ def _digest(folder: Path) -> dict[str, str]:
             blob = json.dumps(_strip(json.loads(p.read_text())), sort_keys=True).encode()
         elif p.suffix == ".jsonl":
             blob = json.dumps([_strip(json.loads(ln)) for ln in p.read_text().splitlines() if ln.strip()]).encode()
+        elif p.suffix == ".pt" and p.parent.name == "checkpoints":  # a checkpoint records when it was saved
+            blob = _checkpoint_bytes(p)
         else:
             blob = p.read_bytes()
         out[rel] = hashlib.sha256(blob).hexdigest()
