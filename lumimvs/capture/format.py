@@ -400,6 +400,12 @@ def check_capture(root: str | Path) -> CheckReport:
     rep = CheckReport(root)
     rep.warnings = cap.rig.check(root / cap.rig_file if cap.rig_file else root / CAPTURE_JSON)
     names = list(cap.photo_scale)
+    listed = {cap.view_dir(v).resolve() for v in range(cap.num_views)}
+    for parent in sorted({d.parent for d in listed}):
+        for d in sorted(parent.iterdir()) if parent.is_dir() and parent != root.resolve() else ():
+            if d.is_dir() and not d.name.startswith(".") and d.resolve() not in listed:
+                rep.warnings.append(f"{d}: a view folder that capture.json does not list (left by an earlier capture?); "
+                                    "it is not read")
     for v in range(cap.num_views):
         vdir = cap.view_dir(v)
         if not vdir.is_dir():

@@ -12,17 +12,7 @@ from lumimvs.capture.format import Capture, load_capture
 from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.io.images import read_image
 from lumimvs.io.ply import read_ply
-from lumimvs.rig.turntable import rotation_z
-
-
-def cams_from_object(capture: Capture) -> list[np.ndarray]:
-    """Per view the ``(4, 4)`` object -> camera transform (the turntable turns the object)."""
-    out = []
-    for v in range(capture.num_views):
-        T = np.eye(4)
-        T[:3, :3] = rotation_z(capture.theta(v))
-        out.append(capture.rig.camera.cam_from_world @ T)
-    return out
+from lumimvs.mvs.geometry import cams_from_object
 
 
 def check_undistorted(capture: Capture) -> None:

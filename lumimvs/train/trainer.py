@@ -587,7 +587,7 @@ def train_phases(net: FeatureNet, cfg, phase_steps: dict[str, int], draw, *, ste
 
         bar = tqdm(total=total, initial=step, unit="step", dynamic_ncols=True, desc=desc)
     win_loss, win_main, win_n = log_window if log_window else (0.0, 0.0, 0)
-    win_t0 = time.perf_counter()
+    win_t0, start_step = time.perf_counter(), step
     try:
         with _DeferredInterrupt() as intr, open(log_path, "a") as log:
             for ph in PHASES:
@@ -629,7 +629,9 @@ def train_phases(net: FeatureNet, cfg, phase_steps: dict[str, int], draw, *, ste
                         checkpoint()
                     if intr.hit:
                         raise _CleanStop
-        checkpoint()
+        # a resume of finished training (killed while writing the model) keeps the checkpoint it has
+        if step > start_step or not ckpt_path.exists():
+            checkpoint()
     except _CleanStop:
         checkpoint()
         raise

@@ -187,3 +187,13 @@ def test_capture_check_prints_the_rigs_warnings(cap, capsys):
     capsys.readouterr()
     assert main(["capture", "check", str(cap)]) == 0
     assert "warning:" in capsys.readouterr().out
+
+
+def test_capture_check_names_view_folders_capture_json_does_not_list(cap, capsys):
+    c = load_capture(cap)
+    stray = c.view_dir(0).parent / "99"
+    shutil.copytree(c.view_dir(0), stray)
+    rep = check_capture(cap)
+    assert rep.ok and any(str(stray) in w for w in rep.warnings), rep.warnings
+    assert main(["capture", "check", str(cap)]) == 0
+    assert "does not list" in capsys.readouterr().out

@@ -10,8 +10,8 @@ from lumimvs.cli import main
 from lumimvs.evaluate.mesh_metrics import evaluate_mesh
 
 
-def _sphere_points(radius, n=400_000):
-    """Fibonacci points on a sphere (nearly uniform, ~0.05 mm apart for r = 10 mm)."""
+def _sphere_points(radius, n=100_000):
+    """Fibonacci points on a sphere (nearly uniform, ~0.1 mm apart for r = 10 mm)."""
     i = np.arange(n) + 0.5
     z = 1 - 2 * i / n
     phi = np.pi * (1 + 5 ** 0.5) * i
@@ -22,7 +22,7 @@ def _sphere_points(radius, n=400_000):
 @pytest.mark.parametrize("offset", [0.3, 0.7])
 def test_sphere_against_a_larger_sphere(offset):
     mesh = trimesh.creation.icosphere(subdivisions=5, radius=10.0)
-    m = evaluate_mesh(mesh.vertices, mesh.faces, _sphere_points(10.0 + offset), taus=[0.5, 1.0], spacing=0.05)
+    m = evaluate_mesh(mesh.vertices, mesh.faces, _sphere_points(10.0 + offset), taus=[0.5, 1.0], spacing=0.1)
     # every distance is the offset (less the icosphere's faceting, < 0.01 mm, and the sampling)
     assert m["chamfer"] == pytest.approx(offset, abs=0.02)
     assert m["mean_dist_rec_to_gt"] == pytest.approx(offset, abs=0.02)
