@@ -144,6 +144,9 @@ def register(cli: click.Group) -> None:
     @_randomisation_options
     @click.option("--init", "init_model", metavar="MODEL", default=None,
                   help="Fine-tune: start from this model folder (or 'default'); --steps then all go to the joint phase.")
+    @click.option("--freeze-patterns", is_flag=True, default=None,
+                  help="Keep the pattern layers fixed (train only the networks after them), so captures "
+                       "photographed with --init's patterns stay valid for the new model.")
     @click.option("--seed", type=click.IntRange(min=0), default=None, help="Seed (default 0).")
     @click.option("--device", default=None, help="auto (default), cpu or cuda[:N].")
     @click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads (default: PyTorch's).")
@@ -156,7 +159,7 @@ def register(cli: click.Group) -> None:
     def train(rig_spec, out, steps, steps_sensitive, steps_insensitive, steps_joint, k, lr, lam, m_sensitive,
               m_insensitive, branch, occlusion, metal_share, max_pair_angle, cluster_size, cluster_radius, noise_kind,
               full_well, read_noise, headroom, relative_noise, gain_noise, outlier_share, outlier_kind, outlier_scale,
-              led_gain_sigma, view_gain_sigma, interreflection, interreflection_strength, init_model, seed, device, threads, checkpoint_every, log_every, eval_batches, resume, overwrite, quiet):
+              led_gain_sigma, view_gain_sigma, interreflection, interreflection_strength, init_model, freeze_patterns, seed, device, threads, checkpoint_every, log_every, eval_batches, resume, overwrite, quiet):
         """Train the photometric feature transform for a rig (pre-train each branch, then jointly).
 
         Writes RUN/config.json, RUN/log.jsonl, RUN/checkpoints/last.pt and, at the end, the model
@@ -192,7 +195,7 @@ def register(cli: click.Group) -> None:
                          ("cluster_size", cluster_size), ("cluster_radius", cluster_radius),
                          ("led_gain_sigma", led_gain_sigma), ("view_gain_sigma", view_gain_sigma),
                          ("interreflection", interreflection), ("interreflection_strength", interreflection_strength),
-                         ("seed", seed),
+                         ("freeze_patterns", freeze_patterns), ("seed", seed),
                          ("device", device), ("threads", threads), ("checkpoint_every", checkpoint_every),
                          ("log_every", log_every), ("eval_batches", eval_batches)):
             if val is not None:

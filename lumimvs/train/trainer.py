@@ -175,6 +175,11 @@ class TrainConfig:
     """A model folder (or ``default``) whose weights start the run instead of a random
     initialisation: fine-tuning. Its network configuration must equal this run's."""
 
+    freeze_patterns: bool = False
+    """Keep the pattern layers (the lighting patterns a capture photographs) fixed and train only the
+    networks after them, so that captures already photographed with the initial model's patterns
+    (``init``) stay valid for the fine-tuned model."""
+
     seed: int = 0
     """Seed of the network initialisation, the training samples and the noise."""
 
@@ -279,6 +284,8 @@ class TrainConfig:
             v = getattr(self, fld)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= hi and math.isfinite(v)):
                 bad(fld, f"must be a finite number in [0, {hi:g}], got {v!r}")
+        if not isinstance(self.freeze_patterns, bool):
+            bad("freeze_patterns", f"must be true or false, got {self.freeze_patterns!r}")
         if self.init is not None and (not isinstance(self.init, str) or not self.init):
             bad("init", f"must be a model folder, 'default' or null, got {self.init!r}")
         if not isinstance(self.device, str) or not (self.device in ("auto", "cpu") or self.device.startswith("cuda")):
@@ -394,12 +401,19 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- the run
-def _phase_params(net: FeatureNet, phase: str) -> list[torch.nn.Parameter]:
+def _phase_params(net: FeatureNet, phase: str, freeze_patterns: bool = False) -> list[torch.nn.Parameter]:
+    """The parameters a phase optimises; with ``freeze_patterns`` never the pattern layers'."""
     if phase == "joint":
-        return list(net.parameters())
-    mods = ((net.sensitive_patterns, net.sensitive_mlp) if phase == "sensitive"
-            else (net.insensitive_patterns, net.insensitive_pre, net.insensitive_post))
-    return [p for m in mods if m is not None for p in m.parameters()]
+        params = list(net.parameters())
+    else:
+        mods = ((net.sensitive_patterns, net.sensitive_mlp) if phase == "sensitive"
+                else (net.insensitive_patterns, net.insensitive_pre, net.insensitive_post))
+        params = [p for m in mods if m is not None for p in m.parameters()]
+    if freeze_patterns:
+        frozen = {id(p) for layer in (net.sensitive_patterns, net.insensitive_patterns) if layer is not None
+                  for p in layer.parameters()}
+        params = [p for p in params if id(p) not in frozen]
+    return params
 
 
 def _make_optimizer(params: list[torch.nn.Parameter], lr: float) -> torch.optim.Adam:
@@ -428,7 +442,8 @@ def _phase_loss(net: FeatureNet, phase: str, x: torch.Tensor, v: torch.Tensor, c
 #: Fields added after runs were first saved: an older run's config without them had their default.
 _LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_angle": None, "cluster_size": 1,
                  "cluster_radius": 3.0, "sensor_noise": None, "led_gain_sigma": 0.0, "view_gain_sigma": 0.0,
-                 "interreflection": 0.0, "interreflection_strength": 0.3}
+                 "interreflection": 0.0, "interreflection_strength": 0.3,
+                 "freeze_patterns": False}
 
 
 def _comparable(d: dict[str, Any]) -> dict[str, Any]:
@@ -594,7 +609,7 @@ def train_phases(net: FeatureNet, cfg, phase_steps: dict[str, int], draw, *, ste
                 lo, hi = bounds[ph]
                 if step >= hi or step >= end_step:
                     continue
-                opt = _make_optimizer(_phase_params(net, ph), cfg.lr)
+                opt = _make_optimizer(_phase_params(net, ph, cfg.freeze_patterns), cfg.lr)
                 if opt_state is not None and ckpt_phase == ph and step > lo:
                     opt.load_state_dict(opt_state)
                 opt_state = None
@@ -699,6 +714,10 @@ def run(config: TrainConfig, out_dir: str | Path, resume: bool = False, overwrit
     net, rng, noise_gen, step, ckpt_phase, opt_state = initial_state(cfg.network, cfg.seed, _TRAIN_STREAM, ckpt, ckpt_path)
     if ckpt is None and cfg.init is not None:
         _load_init(net, cfg, doc["init_model"])
+    if cfg.freeze_patterns:  # no gradient for them at all: their backward is a (batch x LEDs) product
+        for layer in (net.sensitive_patterns, net.insensitive_patterns):
+            if layer is not None:
+                layer.requires_grad_(False)
     net.to(device)
     net.set_generator(noise_gen)
     net.train()

@@ -369,3 +369,19 @@ def test_randomisation_fields_are_validated_by_name():
                      ("interreflection_strength", -1.0)):
         with pytest.raises(FormatError, match=fld):
             TrainConfig(**{fld: val}).validate()
+
+
+def test_frozen_patterns_stay_bit_identical_and_the_rest_trains(tmp_path, reference):
+    base = weights(reference)
+    run(small_cfg(init=str(reference / "model"), steps_sensitive=0, steps_insensitive=0, steps_joint=3,
+                  freeze_patterns=True), tmp_path / "frozen", progress=False)
+    tuned = weights(tmp_path / "frozen")
+    patterns = [k for k in tuned if "_patterns." in k]
+    assert patterns, sorted(tuned)
+    for k in patterns:
+        assert torch.equal(tuned[k], base[k]), k
+    moved = [k for k in tuned if k not in patterns and not torch.equal(tuned[k], base[k])]
+    assert moved and all("_patterns." not in k for k in moved)
+    assert load_model(tmp_path / "frozen" / "model").card["train_config"]["freeze_patterns"] is True
+    with pytest.raises(FormatError, match="freeze_patterns"):
+        TrainConfig(rig=LITE, freeze_patterns="yes").validate()
