@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	# Install the pinned CPU torch first so no dependency range can pull a CUDA build.
 	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install -q "$(TORCH)"
-	$(BIN)/python -m pip install -q -e ".[dev,ray,mesh]"
+	$(BIN)/python -m pip install -q -e ".[dev,ray,mesh,view]"
 	touch $(STAMP)
 
 # The optional independent renderer (Mitsuba 3) for its tests; where it cannot install, they skip.

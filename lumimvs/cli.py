@@ -121,9 +121,10 @@ from lumimvs.evaluate.commands import register as _register_evaluate  # noqa: E4
 from lumimvs.export.commands import register as _register_export  # noqa: E402
 from lumimvs.features.commands import register as _register_features  # noqa: E402
 from lumimvs.train.commands import register as _register_train  # noqa: E402
+from lumimvs.view.commands import register as _register_view  # noqa: E402
 
 for _register in (_register_capture, _register_features, _register_train, _register_evaluate, _register_diligent,
-                  _register_export, _register_batch):
+                  _register_export, _register_batch, _register_view):
     _register(cli)
 
 
