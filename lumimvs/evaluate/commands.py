@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE
+from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, PCA, POSITIVE
 from lumimvs.features.registry import MethodChoice
 
 
@@ -34,6 +34,10 @@ def register(cli: click.Group) -> None:
               help="Feature method (lumimvs.features.registry).")
 @click.option("--model", default=None, help="Model folder (features method).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@click.option("--pca", "pca_components", type=PCA, default=4, show_default=True, help="PCA channels kept.")
+@click.option("--measurement-blur", type=NON_NEGATIVE, default=0.0, show_default=True, metavar="PX",
+              help="Smooth the measurements over the object by a Gaussian of PX pixels before the network "
+                   "(noisy photos; docs/results.md).")
 @click.option("--window-radius", type=click.IntRange(0, 32), default=None, help="PatchMatch window radius (COLMAP default 5).")
 @click.option("--window-step", type=click.IntRange(1, 16), default=None, help="PatchMatch window step (lumimvs default 2, COLMAP 1).")
 @click.option("--iterations", type=click.IntRange(0, 1000), default=None, help="PatchMatch iterations (COLMAP default 5).")
@@ -57,7 +61,7 @@ def register(cli: click.Group) -> None:
               "points) and reconstruct again, ROUNDS times (default 1): OUT/adapt/points.ply (layout: lumimvs/adapt/run.py).")
 @click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
 @executor_options
-def reconstruct(capture, out, method, model, device, window_radius, window_step, iterations, source_views, top_k_views,
+def reconstruct(capture, out, method, model, device, pca_components, measurement_blur, window_radius, window_step, iterations, source_views, top_k_views,
                 view_selection, cost_truncation, mean_sigma, geom_iterations, no_geom, adapt_rounds, overwrite,
                 executor, address, task_threads):
     """Capture -> features -> PatchMatch -> fusion: writes OUT/points.ply (object frame, mm).
@@ -74,7 +78,8 @@ def reconstruct(capture, out, method, model, device, window_radius, window_step,
     pm = {k: v for k, v in given.items() if v is not None}  # the rest: PatchMatchConfig's defaults
     if no_geom:
         pm["geom_consistency"] = False
-    cfg = ReconstructConfig(features=FeatureConfig(method=method, model=model, device=device),
+    cfg = ReconstructConfig(features=FeatureConfig(method=method, model=model, device=device,
+                                                   pca_components=pca_components, measurement_blur=measurement_blur),
                             patchmatch=PatchMatchConfig(**pm))
     from lumimvs import executors
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from lumimvs.cli_types import BATCH, OUT_DIR, PCA
+from lumimvs.cli_types import BATCH, NON_NEGATIVE, OUT_DIR, PCA
 from lumimvs.features.registry import MethodChoice
 
 
@@ -22,18 +22,20 @@ def register(cli: click.Group) -> None:
               help="Feature method (lumimvs.features.registry).")
 @click.option("--model", default=None, help="Model folder (features method).")
 @click.option("--pca", "pca_components", type=PCA, default=4, show_default=True, help="PCA channels kept.")
+@click.option("--measurement-blur", type=NON_NEGATIVE, default=0.0, show_default=True, metavar="PX",
+              help="Smooth the measurements over the object by a Gaussian of PX pixels before the network.")
 @click.option("--batch", type=BATCH, default=16384, show_default=True, help="Pixels per network pass.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--mask-saturated", is_flag=True, help="Leave saturated pixels (a PNG photo at its maximum) out of the "
               "object masks (default: keep them; they are counted in features/config.json either way).")
 @click.option("--overwrite", is_flag=True, help="Recompute even if the feature maps exist (a rerun refuses maps made "
               "from another capture, model or settings without it).")
-def features(capture, out, method, model, pca_components, batch, device, mask_saturated, overwrite):
+def features(capture, out, method, model, pca_components, measurement_blur, batch, device, mask_saturated, overwrite):
     """Turn a capture into per-view feature maps (learned transform + PCA, or a baseline image)."""
     from lumimvs.features.transform import FeatureConfig, run
 
     path = run(FeatureConfig(method=method, model=model, pca_components=pca_components, batch=batch, device=device,
-                             mask_saturated=mask_saturated), capture, out, overwrite=overwrite)
+                             measurement_blur=measurement_blur, mask_saturated=mask_saturated), capture, out, overwrite=overwrite)
     sat = json.loads((path / "config.json").read_text()).get("saturated_pixels", {})
     if sat.get("total"):
         click.echo(f"note: {sat['total']} saturated object pixels "

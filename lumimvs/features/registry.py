@@ -42,7 +42,7 @@ class FeatureMethod:
     ``VIEW_INVARIANT_MEAN_SIGMA`` for images that are the same in every view (their window means
     are evidence), 0 (NCC only) for photos, whose values change with the view."""
     uses_model: ClassVar[bool] = False
-    """Reads a model's measurements: ``FeatureConfig.model`` and ``measurement_noise`` apply."""
+    """Reads a model's measurements: ``FeatureConfig.model``, ``measurement_noise`` and ``measurement_blur`` apply."""
     always_pca: ClassVar[bool] = False
     """Reduce by PCA even when the method has no more channels than ``pca_components``."""
 

@@ -53,6 +53,9 @@ class FeatureConfig:
     """``auto`` (CUDA if available), ``cpu`` or ``cuda``."""
     measurement_noise: float = 0.0
     """Multiply the rebuilt measurements by N(1, sigma) (the paper's robustness study)."""
+    measurement_blur: float = 0.0
+    """Smooth the rebuilt measurements over the object's pixels by a Gaussian of this many pixels
+    before the network (``lumimvs.features.smoothing``; 0: off, the paper's)."""
     seed: int = 0
     """Seed of ``measurement_noise`` and of the PCA subsample."""
     mask_saturated: bool = False
@@ -74,6 +77,7 @@ class FeatureConfig:
         check_number("FeatureConfig", "pca_components", self.pca_components, PCA_RANGE)
         check_number("FeatureConfig", "batch", self.batch, BATCH)
         check_number("FeatureConfig", "measurement_noise", self.measurement_noise, NON_NEGATIVE)
+        check_number("FeatureConfig", "measurement_blur", self.measurement_blur, NON_NEGATIVE)
 
 
 class ScreenedCapture(Capture):
@@ -211,7 +215,7 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
         if old_from is None and old.get("model_sha256", model_sha) != model_sha:  # an older record with weights
             old_from = {**made_from, "model_sha256": old["model_sha256"]}
         check_rerun(done, old_from, made_from, same_model(old.get("config", {})), same_model(cfg.to_dict()),
-                    ("device", "batch"), later={"mask_saturated": False}, legacy_path=(old.get("capture"), str(capture.root)))
+                    ("device", "batch"), later={"mask_saturated": False, "measurement_blur": 0.0}, legacy_path=(old.get("capture"), str(capture.root)))
         for v in range(capture.num_views):  # a map deleted or cut short since: refuse rather than hand it on
             load_npy(fdir / f"{v:02d}.npy", ndim=3, mmap=True)
         return fdir

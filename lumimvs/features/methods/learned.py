@@ -13,6 +13,7 @@ from tqdm import tqdm
 
 from lumimvs.errors import LumimvsError
 from lumimvs.features.registry import VIEW_INVARIANT_MEAN_SIGMA, FeatureMethod, register
+from lumimvs.features.smoothing import masked_gaussian
 from lumimvs.features.transform import resolve_device, transform_measurements
 
 
@@ -63,7 +64,7 @@ class Learned(FeatureMethod):
         for v in tqdm(range(capture.num_views), desc=self.name, unit="view", disable=not progress):
             meas = capture.measurements(v, "model")
             masks[v], saturated[v] = capture.take_saturated(v, masks[v], cfg.mask_saturated)
-            meas = meas[masks[v]]                                       # (N, C, m)
+            meas = masked_gaussian(meas, masks[v], cfg.measurement_blur)[masks[v]]                                       # (N, C, m)
             if cfg.measurement_noise > 0:
                 meas = meas * rng.normal(1.0, cfg.measurement_noise, size=meas.shape).astype(np.float32)
             theta = capture.theta(v)
