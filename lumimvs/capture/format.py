@@ -14,6 +14,10 @@ the identity for ``linear`` and the sRGB curve for ``srgb``; ``v_max = 2^bits - 
 TIFF), ``scale`` being the photo's exposure factor in ``capture.json``; the rig's
 ``radiometric_scale`` then maps radiance to lumitexel units. A *linear* pattern set rebuilds the
 network's measurements as ``radiometric_scale * (scale_pos * B_pos - scale_neg * B_neg)``.
+
+A PNG photo may instead be several exposures (``"exposures": [{"file", "scale"}, ...]``), merged
+into one radiance image as it is read (``merge_exposures``: a hat-weighted mean, Debevec & Malik
+1997 with a linear camera), so that an 8-bit camera covers a highlight and the dark side at once.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ IMAGE_KEYS = ("width", "height", "channels", "bit_depth", "encoding", "file_type
 SET_KEYS = {"linear": ("name", "kind", "photos", "n_patterns", "pos", "neg", "scale_pos", "scale_neg", "meta"),
             "fullon": ("name", "kind", "photos", "meta"), "faces": ("name", "kind", "photos", "meta")}
 VIEW_KEYS = ("index", "theta", "dir", "mask")
+EXPOSURE_KEYS = ("file", "scale")
 SET_SIZES = {"fullon": 1, "faces": 6}
 """Photos of a fixed-size set: the full-on photo, and one photo per box face (``FACES`` order)."""
 
@@ -113,6 +118,10 @@ class Capture:
     views: list[dict]
     rig_file: str | None = "rig.json"
     extra: dict = field(default_factory=dict)
+    exposures: dict[str, list[tuple[str, float]]] = field(default_factory=dict)
+    """Photos taken as several exposures: name -> ``[(file name, exposure factor), ...]``; their
+    ``photo_scale`` is the largest factor (the shortest exposure's clipping level: a pixel saturated
+    in every exposure reads as it, and is counted as saturated as a single photo's would be)."""
 
     # ----------------------------------------------------------- accessors
     @property
@@ -124,6 +133,12 @@ class Capture:
 
     def photo_path(self, v: int, name: str) -> Path:
         return self.view_dir(v) / f"{name}{self.image.suffix}"
+
+    def photo_files(self, v: int, name: str) -> list[Path]:
+        """The files photo ``name`` is read from at view ``v``: itself, or each of its exposures."""
+        if name in self.exposures:
+            return [self.view_dir(v) / f"{f}{self.image.suffix}" for f, _ in self.exposures[name]]
+        return [self.photo_path(v, name)]
 
     def mask_path(self, v: int) -> Path | None:
         m = self.views[v].get("mask")
@@ -142,16 +157,18 @@ class Capture:
         return any(s.name == name for s in self.pattern_sets)
 
     def photo(self, v: int, name: str) -> np.ndarray:
-        """Linear radiance ``(H, W, C)`` float32 of photo ``name`` at view index ``v``."""
-        path = self.photo_path(v, name)
+        """Linear radiance ``(H, W, C)`` float32 of photo ``name`` at view index ``v`` (its exposures merged)."""
+        values = [self._values(p) for p in self.photo_files(v, name)]
+        if name in self.exposures:
+            return merge_exposures(values, [s for _, s in self.exposures[name]], self.image.encoding)
+        return decode(values[0], self.image.encoding) * np.float32(self.photo_scale[name])
+
+    def _values(self, path: Path) -> np.ndarray:
+        """Pixel values of one file scaled to [0, 1] (still encoded), ``(H, W, C)`` float32."""
         raw = read_image(path, (self.image.width, self.image.height))
         check_photo_array(raw, self.image, path)
         x = raw.astype(np.float32) / np.float32(self.image.max_value)
-        if x.ndim == 2:
-            x = x[..., None]
-        if self.image.encoding == "srgb":
-            x = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
-        return x * np.float32(self.photo_scale[name])
+        return x[..., None] if x.ndim == 2 else x
 
     def photos(self, v: int, set_name: str) -> np.ndarray:
         """All photos of a set at view ``v``: ``(n, H, W, C)`` radiance."""
@@ -183,7 +200,8 @@ class Capture:
             "format": CAPTURE_FORMAT, "version": CAPTURE_VERSION,
             "rig": self.rig_file if self.rig_file else self.rig.to_dict(),
             "image": vars(self.image).copy(),
-            "photos": {k: {"scale": float(v)} for k, v in self.photo_scale.items()},
+            "photos": {k: {"exposures": [{"file": f, "scale": float(s)} for f, s in self.exposures[k]]}
+                       if k in self.exposures else {"scale": float(v)} for k, v in self.photo_scale.items()},
             "pattern_sets": [s.to_dict() for s in self.pattern_sets],
             "views": self.views,
         }
@@ -195,6 +213,37 @@ class Capture:
         if self.rig_file:
             self.rig.save(self.root / self.rig_file)
         return write_json_atomic(self.root / CAPTURE_JSON, self.to_dict())
+
+
+def decode(x: np.ndarray, encoding: str) -> np.ndarray:
+    """Encoded values in [0, 1] -> linear: the identity, or the sRGB curve (IEC 61966-2-1)."""
+    if encoding == "srgb":
+        return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    return x
+
+
+def merge_exposures(values: list[np.ndarray], scales: list[float], encoding: str = "linear") -> np.ndarray:
+    """One radiance image from exposures of the same scene: ``values[i]`` in [0, 1] (encoded pixel
+    values / their maximum), each meaning ``decode(values[i]) * scales[i]``.
+
+    Each exposure's reading is weighted by the hat ``min(x, 1 - x)`` of its encoded value: zero at
+    the clipping level (a saturated reading only bounds the radiance) and at black (no signal), most
+    in mid-range, where quantisation and noise matter least relative to the value. A pixel with no
+    weight in any exposure takes the largest reading: a pixel saturated in every exposure reads as
+    the shortest exposure's clipping level ``max(scales)``, exactly what one saturated photo of that
+    exposure reads (so the features' saturation count finds it), and a pixel black in all is 0.
+    """
+    num = den = fallback = None
+    for x, s in zip(values, scales):
+        w = np.minimum(x, 1 - x)
+        reading = decode(x, encoding) * np.float32(s)
+        if num is None:
+            num, den, fallback = w * reading, w.copy(), reading
+        else:
+            num += w * reading
+            den += w
+            fallback = np.maximum(fallback, reading)
+    return np.where(den > 0, num / np.where(den > 0, den, 1), fallback).astype(np.float32)
 
 
 def check_photo_array(raw: np.ndarray, info: ImageInfo, path: Path) -> None:
@@ -285,15 +334,22 @@ def load_capture(root: str | Path) -> Capture:
     photos = _req(d, "photos", jpath, "")
     if not isinstance(photos, dict) or not photos:
         raise FormatError(jpath, "photos", "must be a non-empty object {NAME: {\"scale\": s}}")
-    photo_scale = {}
+    photo_scale, exposures = {}, {}
     for name, p in photos.items():
-        if not name or "/" in name or "\\" in name or name in (".", "..") or "\0" in name:
-            raise FormatError(jpath, f"photos.{name}", "a photo name is a file name without a folder")
-        unknown_keys(p, ("scale",), jpath, f"photos.{name}", FormatError)
-        s = _req(p, "scale", jpath, f"photos.{name}")
-        if not _finite_number(s) or s <= 0:
-            raise FormatError(jpath, f"photos.{name}.scale", f"must be a positive number, got {s!r}")
-        photo_scale[name] = float(s)
+        _file_name(name, jpath, f"photos.{name}", "a photo name")
+        unknown_keys(p, ("scale", "exposures"), jpath, f"photos.{name}", FormatError)
+        if isinstance(p, dict) and "exposures" in p:
+            exposures[name] = _exposures(p, image, jpath, f"photos.{name}")
+            photo_scale[name] = max(s for _, s in exposures[name])
+            continue
+        photo_scale[name] = _positive(_req(p, "scale", jpath, f"photos.{name}"), jpath, f"photos.{name}.scale")
+    files: dict[str, str] = {}
+    for name in photo_scale:  # every photo and exposure is its own file
+        for f, _ in exposures.get(name, [(name, None)]):
+            if f in files:
+                raise FormatError(jpath, f"photos.{name}", f"file {f!r} belongs to photo {files[f]!r} too (one file "
+                                  "per photo and exposure)")
+            files[f] = name
     sets = []
     raw_sets = _req(d, "pattern_sets", jpath, "")
     if not isinstance(raw_sets, list):
@@ -370,7 +426,40 @@ def load_capture(root: str | Path) -> Capture:
         if v.get("mask") is not None:
             _relative_name(v["mask"], jpath, f"views[{i}].mask", "a mask")
     extra = {k: v for k, v in d.items() if k not in CAPTURE_KEYS[:-1]}
-    return Capture(root, rig, image, photo_scale, sets, views, rig_file, extra)
+    return Capture(root, rig, image, photo_scale, sets, views, rig_file, extra, exposures)
+
+
+def _file_name(name, jpath, where, what: str) -> str:
+    if not isinstance(name, str) or not name or "/" in name or "\\" in name or name in (".", "..") or "\0" in name:
+        raise FormatError(jpath, where, f"{what} is a file name without a folder, got {name!r}")
+    return name
+
+
+def _positive(s, jpath, where) -> float:
+    if not _finite_number(s) or s <= 0:
+        raise FormatError(jpath, where, f"must be a positive number, got {s!r}")
+    return float(s)
+
+
+def _exposures(p: dict, image: ImageInfo, jpath, where) -> list[tuple[str, float]]:
+    """``photos.NAME.exposures``: a non-empty list of ``{"file", "scale"}`` (PNG photos only)."""
+    if "scale" in p:
+        raise FormatError(jpath, where, "give either 'scale' (one photo) or 'exposures' (several), not both")
+    if image.file_type != "png":
+        raise FormatError(jpath, f"{where}.exposures", "float TIFF photos are radiance already; exposures merge "
+                          "8/16-bit PNG photos")
+    raw = p["exposures"]
+    if not isinstance(raw, list) or not raw:
+        raise FormatError(jpath, f"{where}.exposures", 'must be a non-empty list of {"file": NAME, "scale": s}')
+    out = []
+    for i, e in enumerate(raw):
+        w = f"{where}.exposures[{i}]"
+        unknown_keys(e, EXPOSURE_KEYS, jpath, w, FormatError)
+        f = _file_name(_req(e, "file", jpath, w), jpath, f"{w}.file", "an exposure's file")
+        if f in (x for x, _ in out):
+            raise FormatError(jpath, f"{w}.file", f"{f!r} is listed twice")
+        out.append((f, _positive(_req(e, "scale", jpath, w), jpath, f"{w}.scale")))
+    return out
 
 
 # ------------------------------------------------------------------ checking
@@ -411,7 +500,7 @@ def check_capture(root: str | Path) -> CheckReport:
         if not vdir.is_dir():
             rep.problems.append(f"{vdir}: missing view folder")
             continue
-        expected = {f"{n}{cap.image.suffix}" for n in names}
+        expected = {p.name for n in names for p in cap.photo_files(v, n)}
         mpath = cap.mask_path(v)
         if mpath is not None:
             expected.add(mpath.name)
@@ -419,26 +508,7 @@ def check_capture(root: str | Path) -> CheckReport:
             if f not in expected:
                 rep.problems.append(f"{vdir / f}: extra file not listed in capture.json")
         for n in names:
-            path = cap.photo_path(v, n)
-            if not path.is_file():
-                rep.problems.append(f"{path}: missing photo")
-                continue
-            try:
-                raw = read_image(path, (cap.image.width, cap.image.height))
-                check_photo_array(raw, cap.image, path)
-            except FormatError as e:
-                rep.problems.append(str(e))
-                continue
-            rep.photos_checked += 1
-            if raw.dtype == np.float32:
-                if not np.all(np.isfinite(raw)):
-                    rep.problems.append(f"{path}: {int(np.sum(~np.isfinite(raw)))} NaN/inf values")
-                if np.any(raw < 0):
-                    rep.problems.append(f"{path}: {int(np.sum(raw < 0))} negative values")
-            else:
-                sat = int(np.sum(np.any((raw if raw.ndim == 3 else raw[..., None]) == cap.image.max_value, axis=-1)))
-                if sat:
-                    rep.saturated[str(path.relative_to(root))] = sat
+            _check_photo(cap, v, n, root, rep)
         if mpath is not None:
             try:
                 m = cap.mask(v)
@@ -447,3 +517,35 @@ def check_capture(root: str | Path) -> CheckReport:
             except FormatError as e:
                 rep.problems.append(str(e))
     return rep
+
+
+def _check_photo(cap: Capture, v: int, name: str, root: Path, rep: CheckReport) -> None:
+    """One photo's files into ``rep``: problems, and its saturated pixels (for exposures: the pixels
+    saturated in every exposure, the only ones the merge cannot read, under the shortest exposure's file)."""
+    clipped, paths, complete = None, cap.photo_files(v, name), True
+    for path in paths:
+        if not path.is_file():
+            rep.problems.append(f"{path}: missing photo")
+            complete = False
+            continue
+        try:
+            raw = read_image(path, (cap.image.width, cap.image.height))
+            check_photo_array(raw, cap.image, path)
+        except FormatError as e:
+            rep.problems.append(str(e))
+            complete = False
+            continue
+        rep.photos_checked += 1
+        if raw.dtype == np.float32:
+            if not np.all(np.isfinite(raw)):
+                rep.problems.append(f"{path}: {int(np.sum(~np.isfinite(raw)))} NaN/inf values")
+            if np.any(raw < 0):
+                rep.problems.append(f"{path}: {int(np.sum(raw < 0))} negative values")
+            continue
+        at_max = (raw if raw.ndim == 3 else raw[..., None]) == cap.image.max_value
+        clipped = at_max if clipped is None else clipped & at_max
+    if clipped is not None and complete:
+        sat = int(np.sum(np.any(clipped, axis=-1)))
+        if sat:
+            key = paths[int(np.argmax([s for _, s in cap.exposures[name]]))] if name in cap.exposures else paths[0]
+            rep.saturated[str(key.relative_to(root))] = sat

@@ -61,7 +61,7 @@ def capture_identity(capture) -> dict:
     root = Path(capture.root)
     files = []
     for v in range(capture.num_views):
-        files += [capture.photo_path(v, n) for n in capture.photo_scale]
+        files += [f for n in capture.photo_scale for f in capture.photo_files(v, n)]  # a photo's exposures: each file
         m = capture.mask_path(v)
         if m is not None:
             files.append(m)
