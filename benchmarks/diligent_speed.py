@@ -50,9 +50,9 @@ def main() -> None:
 
     from lumimvs.datasets.diligent_mv import open_object
     from lumimvs.datasets.diligent_synth import SynthConfig, write_object
+    from lumimvs.datasets.diligent_train import DiligentTrainConfig, run
     from lumimvs.datasets.reconstruct import DiligentReconstructConfig, reconstruct
-    from lumimvs.train.diligent import DiligentTrainConfig, run
-    from lumimvs.train.trainer import split_steps
+    from lumimvs.train.config import split_steps
 
     torch.set_num_threads(args.threads)
     size = (204, 170) if args.quick else (612, 512)

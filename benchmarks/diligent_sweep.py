@@ -55,8 +55,8 @@ def ensure_object(root: Path, name: str, size: tuple[int, int], views: int, quie
 
 
 def train_model(args, lights: int, run_dir: Path) -> dict:
-    from lumimvs.train.diligent import DiligentTrainConfig, run
-    from lumimvs.train.trainer import split_steps
+    from lumimvs.datasets.diligent_train import DiligentTrainConfig, run
+    from lumimvs.train.config import split_steps
 
     card = run_dir / "model" / "model.json"
     t0 = time.perf_counter()

@@ -26,7 +26,6 @@ must be taken out of this list."""
 
 KNOWN_PRIVATE = {
     ("lumimvs.evaluate.mesh_metrics", "lumimvs.evaluate.geometry", "_taus"): "work in progress; use check_taus",
-    ("lumimvs.train.diligent", "lumimvs.train.trainer", "_check_same_config"): "train/ is another engineer's",
     ("lumimvs.capture.mitsuba_render", "lumimvs.capture.simulate", "_ray_grid"): "capture/ is another engineer's",
 }
 """Private names imported across modules that are owned elsewhere (as ``KNOWN_CYCLES``)."""

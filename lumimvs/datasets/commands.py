@@ -113,8 +113,8 @@ def register(cli: click.Group) -> None:
               eval_batches, resume, overwrite, quiet):
         """Train the raw-input network (all measurements into both branches, no pattern layer) on samples
         lit by this object's own calibrated lights and seen from its own cameras."""
-        from lumimvs.train.diligent import DiligentTrainConfig, run
-        from lumimvs.train.trainer import split_steps
+        from lumimvs.datasets.diligent_train import DiligentTrainConfig, run
+        from lumimvs.train.config import split_steps
 
         if resume and overwrite:
             raise click.UsageError("give either --resume or --overwrite, not both")

@@ -2,8 +2,10 @@
 
 ``run(TrainConfig(...), out_dir)`` pre-trains each branch alone, then trains the whole network,
 with lumitexel pairs rendered on the fly; ``evaluate_model`` computes the paper's held-out
-``L_main`` (Table 1). The ``lumimvs train`` / ``evaluate-model`` / ``patterns`` commands live in
-``lumimvs.train.commands``.
+``L_main`` (Table 1). One trainer (``engine``: the loop of ``loop``, the run folder of ``runs``,
+``checkpoint``, DDP in ``distributed``) runs any ``task.Task``; ``tasks.lightstage`` is the rig's.
+The ``lumimvs train`` / ``evaluate-model`` / ``patterns`` commands live in ``lumimvs.train.commands``;
+``python -m lumimvs.train`` is ``lumimvs train --ddp``, for torchrun.
 
 The names below are imported lazily, so that ``lumimvs.train.commands`` (imported by the CLI at
 start-up) does not pull in PyTorch and the renderer before a command needs them.
@@ -15,10 +17,10 @@ import importlib
 
 _EXPORTS = {
     "EVAL_SEED": "evaluate", "evaluate_model": "evaluate",
-    "CHECKPOINT_FILE": "trainer", "CONFIG_FILE": "trainer", "LOG_FILE": "trainer", "MODEL_DIR": "trainer",
-    "PHASES": "trainer", "CheckpointError": "trainer", "ConfigMismatchError": "trainer", "TrainConfig": "trainer",
-    "load_checkpoint": "trainer", "read_run_config": "trainer", "resolve_rig": "trainer", "run": "trainer",
-    "split_steps": "trainer",
+    "CHECKPOINT_FILE": "runs", "CONFIG_FILE": "runs", "LOG_FILE": "runs", "MODEL_DIR": "runs",
+    "PHASES": "loop", "CheckpointError": "checkpoint", "ConfigMismatchError": "runs", "TrainConfig": "config",
+    "load_checkpoint": "checkpoint", "read_run_config": "trainer", "resolve_rig": "tasks.lightstage", "run": "trainer",
+    "split_steps": "config",
 }
 
 __all__ = [  # noqa: RUF022 - grouped like _EXPORTS

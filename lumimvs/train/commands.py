@@ -155,17 +155,27 @@ def register(cli: click.Group) -> None:
     @click.option("--eval-batches", type=click.IntRange(min=2), default=None, help="Held-out batches for the final model's card (default 200).")
     @click.option("--resume", is_flag=True, help="Continue the run in --out exactly where its checkpoint stopped.")
     @click.option("--overwrite", is_flag=True, help="Delete the run in --out and start over.")
+    @click.option("--stop-at", type=click.IntRange(min=0), default=None, metavar="STEP",
+                  help="Stop after this global step with a checkpoint and no model (training in time slices); "
+                       "continue with --resume.")
+    @click.option("--ddp", is_flag=True,
+                  help="Data-parallel under torchrun (gloo on the CPU, nccl on CUDA): each rank draws its own samples, "
+                       "gradients are averaged (effective batch: ranks x k), rank 0 writes the run; "
+                       "a resume needs the same number of ranks.")
     @click.option("--quiet", is_flag=True, help="No progress bar.")
     def train(rig_spec, out, steps, steps_sensitive, steps_insensitive, steps_joint, k, lr, lam, m_sensitive,
               m_insensitive, branch, occlusion, metal_share, max_pair_angle, cluster_size, cluster_radius, noise_kind,
               full_well, read_noise, headroom, relative_noise, gain_noise, outlier_share, outlier_kind, outlier_scale,
-              led_gain_sigma, view_gain_sigma, interreflection, interreflection_strength, init_model, freeze_patterns, seed, device, threads, checkpoint_every, log_every, eval_batches, resume, overwrite, quiet):
+              led_gain_sigma, view_gain_sigma, interreflection, interreflection_strength, init_model, freeze_patterns, seed, device, threads, checkpoint_every, log_every, eval_batches, resume, overwrite,
+              stop_at, ddp, quiet):
         """Train the photometric feature transform for a rig (pre-train each branch, then jointly).
 
         Writes RUN/config.json, RUN/log.jsonl, RUN/checkpoints/last.pt and, at the end, the model
         RUN/model (with its held-out L_main). Ctrl-C stops after the current step and saves a
-        checkpoint; continue with --resume.
+        checkpoint; continue with --resume. Data-parallel: torchrun --nproc-per-node N -m lumimvs.train
+        (the same options; --ddp implied).
         """
+        from lumimvs.train.distributed import SINGLE, init_from_env
         from lumimvs.train.trainer import TrainConfig, read_run_config, run, split_steps
 
         if resume and overwrite:
@@ -207,14 +217,18 @@ def register(cli: click.Group) -> None:
             gain_sigma=gain_noise, outlier_share=outlier_share, outlier_kind=outlier_kind, outlier_scale=outlier_scale))
         d["sensor_noise"] = None if noise is None else noise.to_dict()
         cfg = TrainConfig.from_dict(d)
+        dist = init_from_env(cfg.device) if ddp else SINGLE
         try:
-            run_dir = run(cfg, out, resume=resume, overwrite=overwrite, progress=not quiet)
+            run_dir = run(cfg, out, resume=resume, overwrite=overwrite, progress=not quiet, stop_at=stop_at, dist=dist)
         except KeyboardInterrupt:
-            click.echo(f"interrupted; checkpoint in {out / 'checkpoints' / 'last.pt'}; continue with "
-                       f"lumimvs train --out {out} --resume", err=True)
+            if dist.is_main:
+                click.echo(f"interrupted; checkpoint in {out / 'checkpoints' / 'last.pt'}; continue with "
+                           f"lumimvs train --out {out} --resume", err=True)
             raise click.exceptions.Abort() from None
+        finally:
+            dist.close()
         model = run_dir / "model" / "model.json"
-        if model.is_file():
+        if model.is_file() and dist.is_main:
             card = json.loads(model.read_text())
             h = card.get("heldout_loss", {})
             click.echo(f"wrote {run_dir / 'model'}: held-out L_main {h.get('l_main', float('nan')):.2f} "

@@ -9,9 +9,11 @@ import pytest
 import torch
 
 from lumimvs.cli import main
+from lumimvs.datasets import diligent_samples as dsamples
+from lumimvs.datasets import diligent_train as dtrain
 from lumimvs.datasets.diligent_mv import open_object
 from lumimvs.model.network import load_model
-from lumimvs.train import diligent as dtrain
+from lumimvs.train.runs import ConfigMismatchError
 
 SMALL_NET = {"sensitive_widths": [32, 32], "insensitive_pre_widths": [32, 8], "insensitive_post_widths": [32]}
 
@@ -43,9 +45,9 @@ def test_sampler_matches_a_direct_rendering(root):
     from lumimvs.render.ggx import ggx_brdf
 
     obj = open_object(root, "egg")
-    setup = dtrain.DiligentSetup.from_object(obj, 12)
+    setup = dsamples.DiligentSetup.from_object(obj, 12)
     assert len(setup.lights) == 12 and setup.light_dirs.shape == (12, 12, 3)
-    b = dtrain.sample_diligent_batch(setup, 6, np.random.default_rng(5))
+    b = dsamples.sample_diligent_batch(setup, 6, np.random.default_rng(5))
     assert b.x.shape == (6, 2, 12) and np.all(b.views[:, 0] != b.views[:, 1])
     np.testing.assert_allclose(b.view_spec, setup.view_spec[b.views], atol=1e-7)
     # redo point 0 by hand: same draws, per-light loop, the textbook formula
@@ -67,15 +69,15 @@ def test_sampler_matches_a_direct_rendering(root):
 
 def test_light_subsets_fixed_and_spread(root):
     dirs = open_object(root, "egg").views[0].light_dirs
-    np.testing.assert_array_equal(dtrain.light_subset(dirs, 96), np.arange(96))
-    four = dtrain.light_subset(dirs, 4)
+    np.testing.assert_array_equal(dsamples.light_subset(dirs, 96), np.arange(96))
+    four = dsamples.light_subset(dirs, 4)
     assert len(set(four)) == 4
-    np.testing.assert_array_equal(four, dtrain.light_subset(dirs, 4))
+    np.testing.assert_array_equal(four, dsamples.light_subset(dirs, 4))
     # farthest-point: the 4 lights are far apart (the grid's centre light and three corners)
     cos = dirs[four] @ dirs[four].T
     assert np.degrees(np.arccos(cos[np.triu_indices(4, 1)].max())) > 40
-    for n in dtrain.SWEEP_LIGHTS:
-        s = dtrain.light_subset(dirs, n)
+    for n in dsamples.SWEEP_LIGHTS:
+        s = dsamples.light_subset(dirs, n)
         assert len(np.unique(s)) == n
 
 
@@ -88,7 +90,7 @@ def test_train_cli_writes_raw_mode_model(root, tmp_path, capsys):
     net = load_model(run / "model")
     assert net.config.raw_mode and net.config.raw_inputs == 24 and net.config.noise_sigma == 0.05
     assert net.sensitive_patterns is None and net.insensitive_patterns is None
-    assert net.card["diligent"]["lights"] == dtrain.light_subset(open_object(root, "egg").views[0].light_dirs, 24).tolist()
+    assert net.card["diligent"]["lights"] == dsamples.light_subset(open_object(root, "egg").views[0].light_dirs, 24).tolist()
     assert net.card["steps"]["total"] == 5
     log = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines()]
     assert log[-1]["step"] == 5 and log[-1]["phase"] == "joint"
@@ -108,12 +110,12 @@ def test_resume_is_exact(root, tmp_path):
     for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
         assert torch.equal(va, vb), k
     # other data or settings: refused
-    with pytest.raises(dtrain.ConfigMismatchError, match="lights"):
+    with pytest.raises(ConfigMismatchError, match="lights"):
         dtrain.run(dtrain.DiligentTrainConfig(**{**base, "lights": 12}), tmp_path / "b", resume=True, progress=False)
 
 
 def test_resume_without_a_checkpoint_is_refused(root, tmp_path):
-    from lumimvs.train.trainer import CheckpointError
+    from lumimvs.train.checkpoint import CheckpointError
 
     base = dict(root=str(root), object="egg", lights=8, steps_sensitive=2, steps_insensitive=2, steps_joint=3,
                 k=6, network=SMALL_NET, eval_batches=2, threads=1, checkpoint_every=100)

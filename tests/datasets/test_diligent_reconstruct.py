@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from lumimvs.cli import main
+from lumimvs.datasets import diligent_train as dtrain
 from lumimvs.datasets import reconstruct as drec
 from lumimvs.datasets.diligent_mv import open_object
 from lumimvs.datasets.measurements import raw_olat_features
@@ -16,7 +17,6 @@ from lumimvs.evaluate.geometry import sample_mesh_surface
 from lumimvs.io.ply import read_points_ply, write_points_ply
 from lumimvs.model.network import load_model
 from lumimvs.sources import Source
-from lumimvs.train import diligent as dtrain
 
 SMALL_NET = {"sensitive_widths": [32, 32], "insensitive_pre_widths": [32, 8], "insensitive_post_widths": [32]}
 

@@ -67,9 +67,9 @@ def test_branch_scores(lite):
 
 
 def test_heldout_stream_differs_from_training(lite):
-    from lumimvs.train.trainer import _TRAIN_STREAM
+    from lumimvs.train.tasks.lightstage import TRAIN_STREAM
 
-    train = np.random.default_rng([EVAL_SEED, _TRAIN_STREAM]).uniform(size=8)
+    train = np.random.default_rng([EVAL_SEED, TRAIN_STREAM]).uniform(size=8)
     held = heldout_rng(EVAL_SEED).uniform(size=8)
     assert not np.allclose(train, held)
 

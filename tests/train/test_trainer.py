@@ -13,6 +13,8 @@ from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.io.files import OutputExistsError
 from lumimvs.model import load_model
 from lumimvs.train import trainer as tr
+from lumimvs.train.finetune import load_init
+from lumimvs.train.tasks import lightstage
 from lumimvs.train.trainer import (
     CheckpointError,
     ConfigMismatchError,
@@ -108,7 +110,7 @@ def test_resume_is_exact(tmp_path, reference, stop):
 
 def test_ctrl_c_saves_a_checkpoint_and_resume_is_exact(tmp_path, reference, monkeypatch):
     out = tmp_path / "run"
-    real = tr.sample_training_batch
+    real = lightstage.sample_training_batch
     calls = {"n": 0}
 
     def sample_and_interrupt(*a, **kw):
@@ -117,11 +119,11 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_is_exact(tmp_path, reference, monk
             os.kill(os.getpid(), signal.SIGINT)
         return real(*a, **kw)
 
-    monkeypatch.setattr(tr, "sample_training_batch", sample_and_interrupt)
+    monkeypatch.setattr(lightstage, "sample_training_batch", sample_and_interrupt)
     before = signal.getsignal(signal.SIGINT)  # default_int_handler, or SIG_IGN in a background job
     with pytest.raises(KeyboardInterrupt):
         run(small_cfg(checkpoint_every=100), out, progress=False)
-    monkeypatch.setattr(tr, "sample_training_batch", real)
+    monkeypatch.setattr(lightstage, "sample_training_batch", real)
     assert load_checkpoint(out / "checkpoints" / "last.pt")["step"] == 10
     assert signal.getsignal(signal.SIGINT) is before  # handler restored
     run(small_cfg(checkpoint_every=100), out, resume=True, progress=False)
@@ -299,7 +301,7 @@ def test_fine_tuning_refuses_a_replaced_init_model(tmp_path, reference):
     # ... and the init loader itself refuses weights other than the recorded ones
     net = tr.FeatureNet(load_model(base).config)
     with pytest.raises(FormatError, match="weights_sha256"):
-        tr._load_init(net, cfg, record)
+        load_init(net, cfg.init, record)
 
 
 def test_runs_saved_before_occlusion_existed_still_resume(tmp_path):

@@ -1,0 +1,278 @@
+"""``TrainConfig``: everything that determines a lightstage training run, and its step budget.
+
+Saved as ``RUN/config.json``; ``LATER_FIELDS`` gives the defaults of fields added after runs were
+first saved, so an older run still resumes (``lumimvs.train.runs.check_same_config``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lumimvs.errors import FormatError
+from lumimvs.model.network import NetworkConfig
+from lumimvs.model.sensor_noise import SensorNoiseConfig
+from lumimvs.train.evaluate import DEFAULT_BATCHES
+
+#: Fields that may differ when resuming: they do not change the result.
+RUNTIME_FIELDS = ("device", "threads", "checkpoint_every", "log_every")
+#: Share of a total step budget (``--steps N``) given to each phase of a two-branch model: the paper's 100K:100K:300K.
+PHASE_SHARES = {"sensitive": 0.2, "insensitive": 0.2, "joint": 0.6}
+#: Fields added after runs were first saved: an older run's config without them had their default.
+LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_angle": None, "cluster_size": 1,
+                "cluster_radius": 3.0, "sensor_noise": None, "led_gain_sigma": 0.0, "view_gain_sigma": 0.0,
+                "interreflection": 0.0, "interreflection_strength": 0.3, "freeze_patterns": False}
+
+
+@dataclass
+class TrainConfig:
+    """Everything that determines a training run (saved as ``RUN/config.json``)."""
+
+    rig: str = "lightstage-paper"
+    """Rig: a preset name (``lightstage-paper``, ``lightstage-lite``) or the path of a ``rig.json``."""
+
+    steps_sensitive: int = 100_000
+    """Steps of phase 1, the intensity-sensitive branch alone (the paper: 100K). Forced to 0 when that
+    branch is absent or the model has a single branch."""
+
+    steps_insensitive: int = 100_000
+    """Steps of phase 2, the intensity-insensitive branch alone (the paper: 100K). Forced to 0 like
+    ``steps_sensitive``."""
+
+    steps_joint: int = 300_000
+    """Steps of phase 3, the whole network with the combine layer and regulariser (the paper: 300K)."""
+
+    k: int = 25
+    """Point pairs per batch (the paper: 25; L_main of uninformative features is about k ln k)."""
+
+    lr: float = 1e-4
+    """Adam learning rate (the paper: 1e-4); each phase starts a fresh Adam."""
+
+    lam: float = 3.0
+    """Weight of the regulariser ``||W_combine||`` in the joint phase (the paper: 3)."""
+
+    reg_kind: str = "fro"
+    """Reading of the regulariser (``lumimvs.model.loss.regularizer``): ``fro``, ``l1`` or ``rows``."""
+
+    noise_sigma: float = 0.01
+    """Std of the multiplicative ``N(1, sigma)`` measurement noise in training (the paper: 1 %).
+    Copied into the network configuration's ``noise_sigma``."""
+
+    sensor_noise: SensorNoiseConfig | dict | None = None
+    """Physical photo noise instead of the multiplicative ``noise_sigma`` (``None``: the paper's 1 %):
+    a ``lumimvs.model.sensor_noise.SensorNoiseConfig`` or a dict of its fields; the measurements are
+    rebuilt from noisy positive and negative photos. Copied into the network configuration."""
+
+    occlusion: float = 0.0
+    """Share of the training points self-shadowed by a random occluder fixed in the object frame
+    (``lumimvs.render.sampling.SamplingConfig.occlusion``; 0 = the paper's unoccluded generator)."""
+
+    metal_share: float = 0.0
+    """Share of the training points whose material is redrawn from a brushed-metal prior (dark,
+    shiny, strongly anisotropic; ``lumimvs.render.sampling.SamplingConfig.metal_share``; 0 = the
+    paper's generator)."""
+
+    max_pair_angle: float | None = None
+    """Largest turntable angle (degrees) between the two views of a training pair
+    (``lumimvs.render.sampling.SamplingConfig.max_pair_angle``; ``None`` = any, the paper's generator)."""
+
+    cluster_size: int = 1
+    """Training points per cluster of neighbours a few mm apart, same material, same views
+    (``lumimvs.render.sampling.SamplingConfig.cluster_size``; 1 = independent points, the paper's generator)."""
+
+    cluster_radius: float = 3.0
+    """Largest distance (mm) of a cluster's neighbours from its anchor."""
+
+    led_gain_sigma: float = 0.0
+    """LED calibration error: per-LED factors ``N(1, sigma)`` shared by a batch
+    (``lumimvs.render.sampling.SamplingConfig.led_gain_sigma``; 0 = the paper's generator)."""
+
+    view_gain_sigma: float = 0.0
+    """Camera gain error per view (``SamplingConfig.view_gain_sigma``; 0 = the paper's generator)."""
+
+    interreflection: float = 0.0
+    """Share of the points given a smooth interreflection term (``SamplingConfig.interreflection``; 0 = none)."""
+
+    interreflection_strength: float = 0.3
+    """Largest strength of that term, relative to the lumitexel's mean (``SamplingConfig.interreflection_strength``)."""
+
+    init: str | None = None
+    """A model folder (or ``default``) whose weights start the run instead of a random
+    initialisation: fine-tuning. Its network configuration must equal this run's."""
+
+    freeze_patterns: bool = False
+    """Keep the pattern layers (the lighting patterns a capture photographs) fixed and train only the
+    networks after them, so that captures already photographed with the initial model's patterns
+    (``init``) stay valid for the fine-tuned model."""
+
+    seed: int = 0
+    """Seed of the network initialisation, the training samples and the noise."""
+
+    network: NetworkConfig | dict | None = None
+    """Network shape: a ``NetworkConfig``, or a dict of its fields overriding the defaults, or ``None``
+    (defaults: 3 sensitive + 5 insensitive measurements, 8 + 8 code entries). ``n_leds`` is taken from
+    the rig; a pattern-mode network is required."""
+
+    checkpoint_every: int = 1000
+    """Write ``checkpoints/last.pt`` every this many steps (and always at the end and on Ctrl-C)."""
+
+    log_every: int = 100
+    """Append a record to ``log.jsonl`` every this many steps (mean loss of the steps since the last record)."""
+
+    eval_batches: int = DEFAULT_BATCHES
+    """Batches of the held-out evaluation of the final model (its card's ``heldout_loss``)."""
+
+    device: str = "auto"
+    """``auto`` (CUDA if available, else CPU), ``cpu`` or ``cuda`` (or ``cuda:N``). Rendering is on the CPU.
+    May differ on resume (see the module docstring for what that does to exactness)."""
+
+    threads: int | None = None
+    """``torch.set_num_threads`` for the run; ``None`` keeps PyTorch's default. Keep it for an exact resume."""
+
+    def __post_init__(self):
+        if isinstance(self.network, dict):
+            self.network = dict(self.network)
+        if self.sensor_noise is not None and not isinstance(self.sensor_noise, SensorNoiseConfig):
+            try:
+                self.sensor_noise = SensorNoiseConfig.from_dict(self.sensor_noise)
+            except FormatError as e:
+                raise FormatError("<train config>", f"sensor_noise.{e.field}" if e.field else "sensor_noise",
+                                  e.problem) from None
+
+    # ------------------------------------------------------------------ (de)serialisation
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        if isinstance(self.network, NetworkConfig):
+            d["network"] = self.network.to_dict()
+        if isinstance(self.sensor_noise, SensorNoiseConfig):
+            d["sensor_noise"] = self.sensor_noise.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "<train config>") -> TrainConfig:
+        if not isinstance(d, dict):
+            raise FormatError(source, None, "expected an object")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise FormatError(source, unknown[0], f"unknown field (known: {sorted(known)})")
+        cfg = cls(**d)
+        if isinstance(cfg.network, dict) and "n_leds" in cfg.network:
+            try:
+                cfg.network = NetworkConfig.from_dict(cfg.network)
+            except FormatError as e:
+                raise FormatError(source, f"network.{e.field}" if e.field else "network", e.problem) from None
+        return cfg
+
+    # ------------------------------------------------------------------ checks
+    def validate(self) -> None:
+        """Raise ``FormatError`` naming the offending field."""
+        def bad(fld, problem):
+            raise FormatError("<train config>", fld, problem)
+
+        def int_field(fld, lo):
+            v = getattr(self, fld)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                bad(fld, f"must be an integer >= {lo}, got {v!r}")
+
+        if not isinstance(self.rig, (str, Path)) or not str(self.rig):
+            bad("rig", f"must be a preset name or a rig.json path, got {self.rig!r}")
+        for fld in ("steps_sensitive", "steps_insensitive", "steps_joint", "seed"):
+            int_field(fld, 0)
+        for fld in ("k", "eval_batches"):
+            int_field(fld, 2)
+        for fld in ("checkpoint_every", "log_every"):
+            int_field(fld, 1)
+        for fld, positive in (("lr", True), ("lam", False)):
+            v = getattr(self, fld)
+            if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                    or (v <= 0 if positive else v < 0)):
+                bad(fld, f"must be a finite number {'> 0' if positive else '>= 0'}, got {v!r}")
+        if self.reg_kind not in ("fro", "l1", "rows"):
+            bad("reg_kind", f"must be 'fro', 'l1' or 'rows', got {self.reg_kind!r}")
+        if not (isinstance(self.noise_sigma, (int, float)) and 0 <= self.noise_sigma < 1):
+            bad("noise_sigma", f"must be in [0, 1), got {self.noise_sigma!r}")
+        if isinstance(self.occlusion, bool) or not (isinstance(self.occlusion, (int, float)) and 0 <= self.occlusion <= 1):
+            bad("occlusion", f"must be in [0, 1], got {self.occlusion!r}")
+        if isinstance(self.metal_share, bool) or not (isinstance(self.metal_share, (int, float)) and 0 <= self.metal_share <= 1):
+            bad("metal_share", f"must be in [0, 1], got {self.metal_share!r}")
+        if self.max_pair_angle is not None and (isinstance(self.max_pair_angle, bool) or not (
+                isinstance(self.max_pair_angle, (int, float)) and 0 < self.max_pair_angle <= 180)):
+            bad("max_pair_angle", f"must be in (0, 180] degrees or null, got {self.max_pair_angle!r}")
+        if isinstance(self.cluster_size, bool) or not isinstance(self.cluster_size, int) or not 1 <= self.cluster_size <= self.k:
+            bad("cluster_size", f"must be an integer in [1, k = {self.k}], got {self.cluster_size!r}")
+        if isinstance(self.cluster_radius, bool) or not (isinstance(self.cluster_radius, (int, float))
+                                                         and 0 < self.cluster_radius < math.inf):
+            bad("cluster_radius", f"must be a finite number > 0 (mm), got {self.cluster_radius!r}")
+        for fld, hi in (("led_gain_sigma", math.inf), ("view_gain_sigma", math.inf), ("interreflection", 1.0),
+                        ("interreflection_strength", math.inf)):
+            v = getattr(self, fld)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= hi and math.isfinite(v)):
+                bad(fld, f"must be a finite number in [0, {hi:g}], got {v!r}")
+        if not isinstance(self.freeze_patterns, bool):
+            bad("freeze_patterns", f"must be true or false, got {self.freeze_patterns!r}")
+        if self.init is not None and (not isinstance(self.init, str) or not self.init):
+            bad("init", f"must be a model folder, 'default' or null, got {self.init!r}")
+        if not isinstance(self.device, str) or not (self.device in ("auto", "cpu") or self.device.startswith("cuda")):
+            bad("device", f"must be 'auto', 'cpu' or 'cuda[:N]', got {self.device!r}")
+        if self.threads is not None:
+            int_field("threads", 1)
+        if self.network is not None and not isinstance(self.network, (dict, NetworkConfig)):
+            bad("network", "must be a NetworkConfig, a dict of its fields, or null")
+
+    def resolved(self, rig) -> TrainConfig:
+        """A copy with the network configuration complete for ``rig`` and absent phases set to 0."""
+        self.validate()
+        if isinstance(self.network, NetworkConfig):
+            net = self.network.to_dict()
+        else:
+            net = dict(self.network or {})
+        if net.get("raw_inputs") is not None:
+            raise FormatError("<train config>", "network.raw_inputs", "the trainer needs a pattern-mode network "
+                              "(raw-input models are trained on measured data, not on rendered lumitexels)")
+        if net.get("n_leds") not in (None, rig.n_leds):
+            raise FormatError("<train config>", "network.n_leds",
+                              f"is {net['n_leds']} but rig {rig.name!r} has {rig.n_leds} LEDs")
+        net["n_leds"] = rig.n_leds
+        net["noise_sigma"] = float(self.noise_sigma)
+        if self.sensor_noise is not None:
+            net["sensor_noise"] = self.sensor_noise.to_dict()
+        else:
+            net.pop("sensor_noise", None)
+        branch = net.get("branch", "both")
+        if branch == "sensitive":
+            net.setdefault("m_insensitive", 0)
+        elif branch == "insensitive":
+            net.setdefault("m_sensitive", 0)
+        try:
+            netcfg = NetworkConfig.from_dict(net)
+        except FormatError as e:
+            raise FormatError("<train config>", f"network.{e.field}" if e.field else "network", e.problem) from None
+        except TypeError as e:
+            raise FormatError("<train config>", "network", str(e)) from None
+        out = dataclasses.replace(self, network=netcfg, rig=str(self.rig))
+        if netcfg.branch != "both":
+            out.steps_sensitive = out.steps_insensitive = 0
+        return out
+
+    def phase_steps(self) -> dict[str, int]:
+        return {"sensitive": self.steps_sensitive, "insensitive": self.steps_insensitive, "joint": self.steps_joint}
+
+    @property
+    def total_steps(self) -> int:
+        return self.steps_sensitive + self.steps_insensitive + self.steps_joint
+
+
+def split_steps(total: int, branch: str = "both") -> dict[str, int]:
+    """A total step budget -> steps per phase: 1 : 1 : 3 like the paper (100K + 100K + 300K) for a
+    two-branch model, everything in the joint phase for a single-branch model."""
+    if branch != "both":
+        return {"steps_sensitive": 0, "steps_insensitive": 0, "steps_joint": int(total)}
+    s = round(total * PHASE_SHARES["sensitive"])
+    i = round(total * PHASE_SHARES["insensitive"])
+    return {"steps_sensitive": s, "steps_insensitive": i, "steps_joint": int(total) - s - i}
