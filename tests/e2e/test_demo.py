@@ -4,6 +4,7 @@ in completeness on the textureless glossy scene."""
 import json
 
 import pytest
+from pinned_runs import TINY_DEMO
 
 from lumimvs.cli import main
 from lumimvs.demo import DemoConfig, run_demo
@@ -11,11 +12,10 @@ from lumimvs.pipeline import LEARNED_FEATURES_MEAN_SIGMA
 
 
 @pytest.mark.slow
-def test_tiny_demo(tmp_path, capsys):
-    cfg = DemoConfig(scene="glossy-blob", scale=1 / 32, views=12, taus=(2.5, 5.0), window_radius=3, num_iterations=3,
-                     simulate={"shadows": False, "supersample": 1})
-    report = run_demo(tmp_path / "demo", cfg, progress=False)
-    last = json.loads(report.read_text().strip().splitlines()[-1])
+def test_tiny_demo(tiny_demo):
+    out, last = tiny_demo  # run_demo(out, DemoConfig(**TINY_DEMO)) in a child process (conftest.py)
+    report = out / "report.md"
+    assert json.loads(report.read_text().strip().splitlines()[-1]) == last  # what it printed
     assert last["tau"] == 2.5 and set(last["results"]) == {"glossy-blob"}
     r = last["results"]["glossy-blob"]
     assert set(r) == {"features", "fullon", "albedo-normal"}
@@ -25,14 +25,15 @@ def test_tiny_demo(tmp_path, capsys):
     assert r["features"]["completeness"] > r["fullon"]["completeness"], r
     assert r["features"]["completeness"] > 0.25 and r["features"]["accuracy"] > 0.8, r
     for name in ("inputs.png", "depth.png", "clouds.png", "errors.png", "demo.json", "features/points.ply"):
-        assert (tmp_path / "demo" / name).stat().st_size > 0, name
-    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == last
+        assert (out / name).stat().st_size > 0, name
     # the window-mean term is on for the learned features and off (NCC, as COLMAP) for photos
-    used = {m: json.loads((tmp_path / "demo" / m / "reconstruct.json").read_text())["patchmatch"]["mean_sigma"] for m in r}
+    used = {m: json.loads((out / m / "reconstruct.json").read_text())["patchmatch"]["mean_sigma"] for m in r}
     assert used == {"features": LEARNED_FEATURES_MEAN_SIGMA, "fullon": 0.0, "albedo-normal": 0.0}
     # a rerun resumes everything (no re-simulation, no re-matching) and reports the same numbers
-    run_demo(tmp_path / "demo", cfg, progress=False)
+    clouds = {m: (out / m / "points.ply").read_bytes() for m in r}
+    run_demo(out, DemoConfig(**TINY_DEMO), progress=False)
     assert json.loads(report.read_text().strip().splitlines()[-1]) == last
+    assert {m: (out / m / "points.ply").read_bytes() for m in r} == clouds
 
 
 def test_demo_refuses_another_scene_in_the_same_folder(tmp_path, capsys):
