@@ -6,8 +6,6 @@ import torch
 from lumimvs.model.inference import FeatureInference
 from lumimvs.model.network import FeatureNet, NetworkConfig, view_spec_from_angle
 
-torch.set_num_threads(1)
-
 SMALL = dict(sensitive_widths=(8, 8, 6), insensitive_pre_widths=(8, 4), insensitive_post_widths=(8, 5),
              d_sensitive=4, d_insensitive=3)
 

@@ -8,8 +8,6 @@ import torch.nn.functional as F
 
 from lumimvs.model.loss import e1_loss, pairwise_distances, regularizer, total_loss
 
-torch.set_num_threads(1)
-
 
 def e1_reference(h1, h2):
     """The paper's formula (with exp(-d)), written as plain loops in double precision."""
@@ -29,8 +27,9 @@ def test_identical_features_give_k_ln_k():
     for k in (1, 7, 25):
         h = torch.randn(1, 16, dtype=torch.float64).expand(k, 16)
         assert e1_loss(h, h).item() == pytest.approx(k * math.log(k), rel=1e-12, abs=1e-12)
-    # the paper's "random features" number at k = 25
-    assert 25 * math.log(25) == pytest.approx(80.47, abs=0.01)
+    # the paper's "random features" number at k = 25 (features that tell nothing apart)
+    h = torch.randn(1, 16, dtype=torch.float64).expand(25, 16)
+    assert e1_loss(h, h).item() == pytest.approx(80.47, abs=0.01)
 
 
 def test_matching_pairs_far_from_the_rest_give_about_zero():

@@ -19,8 +19,6 @@ from lumimvs.model.network import (
     view_spec_from_angle,
 )
 
-torch.set_num_threads(1)
-
 SMALL = dict(sensitive_widths=(8, 8), insensitive_pre_widths=(8, 4), insensitive_post_widths=(8,),
              d_sensitive=4, d_insensitive=4)
 
@@ -284,10 +282,12 @@ def test_the_same_weights_are_the_same_bytes(trained, tmp_path):
 
 
 def test_the_shipped_model_has_its_checksum():
-    from lumimvs.model.network import DEFAULT_MODEL_DIR, _sha256
+    import hashlib
+
+    from lumimvs.model.network import DEFAULT_MODEL_DIR
 
     card = read_model_card(DEFAULT_MODEL_DIR)
-    assert card["weights_sha256"] == _sha256(DEFAULT_MODEL_DIR / "model.pt")
+    assert card["weights_sha256"] == hashlib.sha256((DEFAULT_MODEL_DIR / "model.pt").read_bytes()).hexdigest()
     load_model("default")
 
 

@@ -18,8 +18,6 @@ from lumimvs.model.patterns import (
 )
 from lumimvs.rig.layout import BoxLayout
 
-torch.set_num_threads(1)
-
 
 @pytest.fixture
 def layout():
