@@ -17,16 +17,12 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "lumimvs"
 DOC = ROOT / "docs" / "architecture.md"
 
-KNOWN_CYCLES = {
-    frozenset({"lumimvs.capture.mitsuba_render", "lumimvs.capture.simulate"}):
-        "capture/ (another engineer's): mitsuba_render imports simulate's ray grid and ViewRender inside functions",
-}
+KNOWN_CYCLES: dict[frozenset[str], str] = {}
 """Cycles that exist and are owned elsewhere (docs/architecture.md, "What remains"); a fixed one
 must be taken out of this list."""
 
 KNOWN_PRIVATE = {
     ("lumimvs.evaluate.mesh_metrics", "lumimvs.evaluate.geometry", "_taus"): "work in progress; use check_taus",
-    ("lumimvs.capture.mitsuba_render", "lumimvs.capture.simulate", "_ray_grid"): "capture/ is another engineer's",
 }
 """Private names imported across modules that are owned elsewhere (as ``KNOWN_CYCLES``)."""
 
@@ -146,7 +142,7 @@ def layer_of(module: str) -> int | None:
 
 
 def test_the_walk_sees_function_level_and_relative_imports():
-    assert "lumimvs.model.inference" in GRAPH["lumimvs.model.network"]  # inside FeatureNet.fast_features
+    assert "lumimvs.model.inference" in GRAPH["lumimvs.model.feature_net"]  # inside FeatureNet.fast_features
     assert "lumimvs.features.registry" in GRAPH["lumimvs.features.methods.fullon"]
     assert len(MODULES) > 50
 

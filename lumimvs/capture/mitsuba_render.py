@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from lumimvs.capture.rays import ViewRender, cast_centre_rays, centre_ground_truth
 from lumimvs.errors import LumimvsError
 from lumimvs.rig import BoxLayout, Rig, rotation_z
 
@@ -340,41 +341,19 @@ def lightstage_for(scene, rig: Rig, max_depth: int) -> MitsubaLightstage:
     return _CACHE[key]
 
 
-def _ground_truth(scene, rig: Rig, theta: float, stride: int):
-    """Mask, depth and normals of the centre rays, from our ray casting (the shared ground truth)."""
-    from lumimvs.capture.simulate import _ray_grid
-
-    H, Wd = rig.camera.height, rig.camera.width
-    vv, uu = np.mgrid[0:H:stride, 0:Wd:stride]
-    pix = np.stack([uu.ravel(), vv.ravel()], 1).astype(np.float64)
-    o, d = _ray_grid(rig, pix, theta)
-    locs, ray_i, tri_i = scene.mesh.ray.intersects_location(o, d, multiple_hits=False)
-    mask = np.zeros(len(pix), bool)
-    mask[ray_i] = True
-    depth = np.zeros(len(pix), np.float32)
-    normal = np.zeros((len(pix), 3), np.float32)
-    n_c, _ = scene.surface_at(locs, tri_i)
-    x_world = locs @ rotation_z(theta).T
-    depth[ray_i] = (x_world @ rig.camera.cam_from_world[:3, :3].T + rig.camera.cam_from_world[:3, 3])[:, 2]
-    normal[ray_i] = n_c
-    gh, gw = uu.shape
-    return mask.reshape(gh, gw), depth.reshape(gh, gw), normal.reshape(gh, gw, 3)
-
-
 def view_seed(seed: int, theta: float) -> int:
     """The sampler seed of a view: fixed by the capture seed and the turntable angle (resumable)."""
     return zlib.crc32(np.float64(theta).tobytes(), int(seed) & 0xFFFFFFFF) & 0x7FFFFFFF
 
 
 def render_view(scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg, pixel_stride: int = 1):
-    """``simulate.render_view`` with the photos from Mitsuba (``cfg.spp`` samples per pixel)."""
-    from lumimvs.capture.simulate import ViewRender
-
+    """``simulate.render_view`` with the photos from Mitsuba (``cfg.spp`` samples per pixel); the
+    ground truth (mask, depth, normals) from our ray casting, shared by both renderers."""
     spp = int(getattr(cfg, "spp", 64))
     if spp < 1:
         raise LumimvsError(f"--spp must be >= 1, got {spp}")
     stage = lightstage_for(scene, rig, int(getattr(cfg, "max_depth", 8)))
-    mask, depth, normal = _ground_truth(scene, rig, theta, pixel_stride)
+    mask, depth, normal = centre_ground_truth(scene, rig, theta, cast_centre_rays(scene, rig, theta, pixel_stride))
     seed = view_seed(cfg.seed, theta)
     photos = np.zeros(mask.shape + (3, W_photos.shape[1]), np.float32)
     crop = object_window(mask)

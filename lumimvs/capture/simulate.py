@@ -1,35 +1,46 @@
 """The virtual lightstage: photograph a scene under lighting patterns at every turntable view.
 
-Per view: camera rays are cast at the object turned by the turntable (trimesh + embreex); each hit
-gives a surface point, its shading frame and its material; its RGB lumitexel comes from the fast
-renderer, with self-shadowing by rays towards blocks of neighbouring LEDs; the photo under each
-pattern is the lumitexel's dot product with the pattern; then exposure, camera noise (shot + read)
-and quantisation. The result is a capture folder in the format real captures use
-(``lumimvs/capture/format.py``) plus ground truth in ``gt/``.
+Per view: camera rays are cast at the object turned by the turntable (``rays.py``, trimesh +
+embreex); each hit gives a surface point, its shading frame and its material; its RGB lumitexel
+comes from the fast renderer, with self-shadowing by rays towards cells of neighbouring LEDs
+(``shadows.py``); the photo under each pattern (``pattern_sets.py``) is the lumitexel's dot product
+with the pattern; then exposure, camera noise and quantisation (``sensor.py``). The result is a
+capture folder in the format real captures use (``lumimvs/capture/format.py``) plus ground truth in
+``gt/`` (``ground_truth.py``). This module holds the configuration, one view's rendering and the
+resumable run; the names of its parts stay importable from here.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import trimesh
 from tqdm import tqdm
 
-from lumimvs.capture.format import CAPTURE_JSON, Capture, ImageInfo, PatternSet, load_capture
+from lumimvs.capture.format import CAPTURE_JSON, Capture, ImageInfo, load_capture
+from lumimvs.capture.ground_truth import visible_samples, write_surface_ground_truth
+from lumimvs.capture.pattern_sets import build_pattern_sets
+from lumimvs.capture.rays import CentreRays, ViewRender, cast_centre_rays, centre_ground_truth, ray_grid
 from lumimvs.capture.scenes import DEFAULT_SCENE, Scene, load_scene
+from lumimvs.capture.sensor import expose
+from lumimvs.capture.shadows import intersects_any, led_cells, shadow_visibility
 from lumimvs.errors import LumimvsError
 from lumimvs.io.files import atomic_path, check_same_settings, write_text_atomic
 from lumimvs.io.images import write_image, write_png
 from lumimvs.render.lumitexel import render_diffuse_specular
 from lumimvs.render.points import SurfacePoints
-from lumimvs.rig import FACES, BoxLayout, Rig, Turntable, load_rig, rotation_z
+from lumimvs.rig import Rig, Turntable, load_rig, rotation_z
+
+__all__ = [
+    "DONE_MARKER", "CentreRays", "SimulateConfig", "ViewRender", "build_pattern_sets", "cast_centre_rays",
+    "centre_ground_truth", "expose", "intersects_any", "led_cells", "ray_grid", "render_view", "run",
+    "shadow_visibility", "visible_samples", "write_surface_ground_truth",
+]
 
 DONE_MARKER = ".complete"
 
@@ -79,8 +90,7 @@ class SimulateConfig:
     """Seed of the camera noise (per view, so resumed captures are identical)."""
     chunk: int = 256
     """Surface samples rendered at once (memory: chunk x 2 x LEDs x 4 bytes, 50 MB on the paper rig).
-    Does not change the photos. One view of the demo capture on one thread: 4.6 s at 256, 4.9 s at
-    128, 5.2 s at 512, 6.0 s at 1024 (the buffer no longer fits the caches the pattern product reads)."""
+    Does not change the photos; 256 is the fastest measured (docs/results.md, "`lumimvs demo`")."""
     renderer: str = "lumimvs"
     """Who renders the photos: ``lumimvs`` (this module) or ``mitsuba`` (Mitsuba 3, an independent path
     tracer, ``lumimvs/capture/mitsuba_render.py``); the ground truth is ours either way."""
@@ -94,153 +104,6 @@ class SimulateConfig:
         d["patterns"] = list(self.patterns)
         return d
 
-
-# ----------------------------------------------------------------- patterns
-def _model_patterns(model_dir: str | None, rig: Rig) -> tuple[np.ndarray, dict]:
-    from lumimvs.model.network import load_model, read_model_card, resolve_model_dir
-
-    model_dir = resolve_model_dir(model_dir)
-    net = load_model(model_dir, rig=rig)
-    card = read_model_card(model_dir)
-    W = net.pattern_matrix().detach().cpu().numpy().astype(np.float64)
-    meta = {"model": str(model_dir), "weights_sha256": card.get("weights_sha256"),
-            "m_sensitive": net.config.m_sensitive if net.config.has_sensitive else 0,
-            "m_insensitive": net.config.m_insensitive if net.config.has_insensitive else 0}
-    return W, meta
-
-
-def _load_pattern_file(path: str, n_leds: int) -> np.ndarray:
-    """The ``(m, n_leds)`` finite float matrix in a ``.npy`` file, or a ``LumimvsError`` naming it."""
-    try:
-        W = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as e:
-        raise LumimvsError(f"{path}: not a readable .npy pattern matrix ({e})") from None
-    if W.ndim != 2 or W.shape[1] != n_leds or not np.issubdtype(W.dtype, np.number):
-        raise LumimvsError(f"{path}: expected a numeric matrix of shape (m, {n_leds}), got {W.dtype} {W.shape}")
-    if not np.all(np.isfinite(W)):
-        raise LumimvsError(f"{path}: the pattern matrix holds NaN or infinite values")
-    return W.astype(np.float64)
-
-
-def build_pattern_sets(cfg: SimulateConfig, rig: Rig) -> tuple[list[PatternSet], list[str], np.ndarray]:
-    """Pattern sets, photo names and the ``(L, n_photos)`` LED-value matrix of all photos."""
-    from lumimvs.model.patterns import split_patterns
-
-    sets, names, cols = [], [], []
-    for kind in cfg.patterns:
-        if kind in ("model", "matrix"):
-            if kind == "model":
-                W, meta = _model_patterns(cfg.model, rig)
-                prefix = "pattern"
-            else:
-                if not cfg.pattern_file:
-                    raise LumimvsError("pattern set 'matrix' needs a pattern file (.npy, shape (m, LEDs))")
-                W = _load_pattern_file(cfg.pattern_file, rig.n_leds)
-                meta, prefix = {"file": str(cfg.pattern_file)}, "matrix"
-            pos, neg, sp, sn = split_patterns(W)
-            pos_names, neg_names, photos = [], [], []
-            for i in range(len(W)):
-                pn = f"{prefix}_{i:02d}_pos"
-                pos_names.append(pn)
-                photos.append(pn)
-                cols.append(pos[i])
-                if sn[i] > 0:
-                    nn = f"{prefix}_{i:02d}_neg"
-                    neg_names.append(nn)
-                    photos.append(nn)
-                    cols.append(neg[i])
-                else:
-                    neg_names.append(None)
-            sets.append(PatternSet(kind, "linear", photos, pos_names, neg_names, sp, sn, meta))
-            names += photos
-        elif kind == "fullon":
-            sets.append(PatternSet("fullon", "fullon", ["fullon"]))
-            names.append("fullon")
-            cols.append(np.ones(rig.n_leds))
-        elif kind == "faces":
-            if not isinstance(rig.leds.layout, BoxLayout):
-                raise LumimvsError("pattern set 'faces' needs a box-layout rig")
-            face = rig.leds.layout.face_index()
-            photos = [f"face_{f}" for f in FACES]
-            sets.append(PatternSet("faces", "faces", photos))
-            names += photos
-            cols += [(face == i).astype(np.float64) for i in range(6)]
-        else:
-            raise LumimvsError(f"unknown pattern set {kind!r} (model, fullon, faces, matrix)")
-    return sets, names, np.stack(cols, axis=1).astype(np.float32)
-
-
-# ------------------------------------------------------------------ shadows
-def led_cells(rig: Rig, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Group LEDs into cubic cells: ``(L,)`` cell index of each LED and ``(n_cells, 3)`` centroids."""
-    if cell_mm <= 0:
-        return np.arange(rig.n_leds), rig.leds.positions.copy()
-    key = np.floor(rig.leds.positions / cell_mm).astype(np.int64)
-    _, cell, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    cell = cell.reshape(-1)
-    centroids = np.zeros((len(counts), 3))
-    np.add.at(centroids, cell, rig.leds.positions)
-    return cell, centroids / counts[:, None]
-
-
-def _intersects_any(ray, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
-    """``ray.intersects_any`` split over the numba threads: Embree releases the GIL (2 M rays: 1.25 s
-    on one thread, 0.52 s on two)."""
-    import numba
-
-    k = min(numba.get_num_threads(), max(1, len(origins) // 10_000))
-    if k <= 1:
-        return ray.intersects_any(origins, directions)
-    with ThreadPoolExecutor(k) as ex:
-        hits = ex.map(ray.intersects_any, np.array_split(origins, k), np.array_split(directions, k))
-        return np.concatenate(list(hits))
-
-
-def shadow_visibility(scene: Scene, points: np.ndarray, geo_normals: np.ndarray, targets: np.ndarray,
-                      max_rays: int = 2_000_000) -> np.ndarray:
-    """``(P, T)`` float32: 1 where the segment from each object-frame point to each target is free.
-
-    Targets below a point's geometric tangent plane are 0 (the surface itself blocks them).
-    """
-    P, T = len(points), len(targets)
-    vis = np.zeros((P, T), dtype=np.float32)
-    # the offset off the surface scales with each point's own coordinates, so it does not depend on the chunk
-    origins = points + 1e-3 * geo_normals * np.maximum(1.0, np.abs(points).max(axis=1, keepdims=True))
-    step = max(1, max_rays // max(T, 1))
-    for s in range(0, P, step):
-        o = origins[s:s + step]
-        d = targets[None] - o[:, None]
-        d /= np.linalg.norm(d, axis=2, keepdims=True)
-        up = np.einsum("ptk,pk->pt", d, geo_normals[s:s + step]) > 0
-        idx = np.flatnonzero(up)
-        if len(idx):
-            ro = np.repeat(o, T, axis=0)[idx]
-            rd = d.reshape(-1, 3)[idx]
-            # the object lies inside the LED box, so any hit along the ray is between point and LED
-            blocked = _intersects_any(scene.mesh.ray, ro, rd)
-            block = vis[s:s + step].reshape(-1)
-            block[idx] = (~blocked).astype(np.float32)
-            vis[s:s + step] = block.reshape(-1, T)
-    return vis
-
-
-# -------------------------------------------------------------------- views
-@dataclass
-class ViewRender:
-    """Radiance photos and ground truth of one view (before exposure and noise)."""
-
-    photos: np.ndarray   # (H, W, 3, n_photos) float32 radiance
-    mask: np.ndarray     # (H, W) bool: the centre ray hits the object
-    depth: np.ndarray    # (H, W) float32 camera-z depth, mm (0 outside the mask)
-    normal: np.ndarray   # (H, W, 3) float32 object-frame shading normal
-    n_samples: int = 0   # surface samples shaded (centre rays + edge sub-pixel rays)
-
-
-def _ray_grid(rig: Rig, pixels: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
-    """Object-frame origins and directions of rays through pixel coordinates ``(N, 2)``."""
-    o, d = rig.camera.pixel_rays(pixels)
-    R = rotation_z(theta)
-    return np.broadcast_to(R.T @ o, d.shape).copy(), d @ R  # R^T applied to row vectors
 
 
 #: Settings added after captures were first written: a capture that does not record one had its default.
@@ -256,123 +119,76 @@ def render_view(scene: Scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg:
         from lumimvs.capture.mitsuba_render import render_view as mitsuba_view
 
         return mitsuba_view(scene, rig, theta, W_photos, cfg, pixel_stride)
-    H, Wd = rig.camera.height, rig.camera.width
-    vv, uu = np.mgrid[0:H:pixel_stride, 0:Wd:pixel_stride]
-    pix = np.stack([uu.ravel(), vv.ravel()], 1).astype(np.float64)
-    o, d = _ray_grid(rig, pix, theta)
-    locs, ray_i, tri_i = scene.mesh.ray.intersects_location(o, d, multiple_hits=False)
-    hit = np.zeros(len(pix), bool)
-    hit[ray_i] = True
-    n_ph = W_photos.shape[1]
-    gh, gw = uu.shape
-    mask = hit.reshape(gh, gw)
-    depth = np.zeros(len(pix), np.float32)
-    normal = np.zeros((len(pix), 3), np.float32)
+    rays = cast_centre_rays(scene, rig, theta, pixel_stride)
+    mask, depth, normal = centre_ground_truth(scene, rig, theta, rays)
+    s_pix, s_pt, s_tri, s_w = _surface_samples(scene, rig, theta, rays, mask,
+                                               cfg.supersample if pixel_stride == 1 else 1, cfg.supersample_all)
+    n_pix, n_ph = len(rays.pixels), W_photos.shape[1]
+    photos = np.zeros((n_pix, 3, n_ph), np.float32)
+    if len(s_pix):
+        sample_ph = _shade(scene, rig, theta, W_photos, cfg, s_pt, s_tri, s_w)
+        flat = photos.reshape(n_pix, -1)
+        for j in range(flat.shape[1]):  # bincount: an unbuffered scatter-add, much faster than np.add.at
+            flat[:, j] = np.bincount(s_pix, weights=sample_ph[:, j], minlength=n_pix)
+    return ViewRender(photos.reshape(*rays.shape, 3, n_ph), mask, depth, normal, len(s_pix))
 
-    # samples: the centre ray of every pixel, plus sub-pixel rays at object edges
+
+def _surface_samples(scene: Scene, rig: Rig, theta: float, rays: CentreRays, mask: np.ndarray, ss: int,
+                     supersample_all: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The surface samples a view's photos average: pixel index, point, triangle and weight of each.
+
+    The centre ray of every pixel, except that pixels at the object's edges (every object pixel with
+    ``supersample_all``) average ``ss x ss`` sub-pixel rays instead (misses count as black).
+    """
+    ray_i, locs, tri_i = rays.ray, rays.points, rays.tri
     s_pix, s_pt, s_tri, s_w = [ray_i], [locs], [tri_i], [np.ones(len(ray_i))]
-    ss = cfg.supersample if pixel_stride == 1 else 1
     if ss > 1:
-        edge = mask.copy()
         pad = np.pad(mask, 1, mode="edge")
         edge = (pad[1:-1, 1:-1] != pad[:-2, 1:-1]) | (pad[1:-1, 1:-1] != pad[2:, 1:-1]) | \
                (pad[1:-1, 1:-1] != pad[1:-1, :-2]) | (pad[1:-1, 1:-1] != pad[1:-1, 2:])
-        if cfg.supersample_all:
+        if supersample_all:
             edge |= mask
         e_idx = np.flatnonzero(edge.ravel())
         if len(e_idx):
             offs = (np.arange(ss) + 0.5) / ss - 0.5
             oy, ox = np.meshgrid(offs, offs, indexing="ij")
-            sub = (pix[e_idx, None, :] + np.stack([ox.ravel(), oy.ravel()], 1)[None]).reshape(-1, 2)
-            so, sd = _ray_grid(rig, sub, theta)
+            sub = (rays.pixels[e_idx, None, :] + np.stack([ox.ravel(), oy.ravel()], 1)[None]).reshape(-1, 2)
+            so, sd = ray_grid(rig, sub, theta)
             sl, sr, st = scene.mesh.ray.intersects_location(so, sd, multiple_hits=False)
-            # edge pixels: drop their centre sample, use the sub-samples (misses count as black)
             keep = ~np.isin(ray_i, e_idx)
             s_pix, s_pt, s_tri, s_w = [ray_i[keep]], [locs[keep]], [tri_i[keep]], [np.ones(int(keep.sum()))]
             s_pix.append(np.repeat(e_idx, ss * ss)[sr])
             s_pt.append(sl)
             s_tri.append(st)
             s_w.append(np.full(len(sr), 1.0 / ss**2))
-    s_pix, s_pt, s_tri, s_w = (np.concatenate(a) for a in (s_pix, s_pt, s_tri, s_w))
-
-    # ground truth from the centre rays
-    n_c, _ = scene.surface_at(locs, tri_i)
-    x_world = locs @ rotation_z(theta).T
-    depth[ray_i] = (x_world @ rig.camera.cam_from_world[:3, :3].T + rig.camera.cam_from_world[:3, 3])[:, 2]
-    normal[ray_i] = n_c
-
-    photos = np.zeros((len(pix), 3, n_ph), np.float32)
-    if len(s_pix):
-        sample_ph = np.empty((len(s_pix), 3 * n_ph), np.float32)
-        normals, uv = scene.surface_at(s_pt, s_tri)
-        mat = scene.material.evaluate(s_pt, normals, uv)
-        if cfg.shadows:
-            cell, centroids = led_cells(rig, cfg.shadow_cell_mm)
-            targets = centroids @ rotation_z(theta)  # LED cells in the object frame at this view
-        geo_n = scene.mesh.face_normals[s_tri]
-        # one lumitexel buffer for every chunk: a fresh 200 MB array per chunk costs page faults
-        buf = np.empty((min(cfg.chunk, len(s_pix)), 2, rig.n_leds), np.float32)
-        for s in range(0, len(s_pix), cfg.chunk):
-            sl = slice(s, s + cfg.chunk)
-            pts = SurfacePoints(s_pt[sl], normals[sl], mat.tangent[sl], mat.rho_d[sl], mat.rho_s[sl],
-                                mat.alpha_x[sl], mat.alpha_y[sl])
-            vis = shadow_visibility(scene, s_pt[sl], geo_n[sl], targets) if cfg.shadows else None  # (n, cells)
-            ds = render_diffuse_specular(pts, rig, theta, visibility=vis, visibility_cells=cell if cfg.shadows else None,
-                                         out=buf[:len(pts)])                                  # (n, 2, L)
-            prod = (ds.reshape(-1, rig.n_leds) @ W_photos).reshape(len(pts), 2, n_ph)
-            kd = (mat.rho_d[sl] / np.pi).astype(np.float32)                  # (n, 3)
-            ph = kd[:, :, None] * prod[:, None, 0] + prod[:, None, 1]         # (n, 3, n_ph)
-            sample_ph[sl] = ph.reshape(len(pts), -1) * s_w[sl, None].astype(np.float32)
-        flat = photos.reshape(len(pix), -1)
-        for j in range(flat.shape[1]):  # bincount: an unbuffered scatter-add, much faster than np.add.at
-            flat[:, j] = np.bincount(s_pix, weights=sample_ph[:, j], minlength=len(pix))
-    return ViewRender(photos.reshape(gh, gw, 3, n_ph), mask, depth.reshape(gh, gw), normal.reshape(gh, gw, 3),
-                      len(s_pix))
+    return tuple(np.concatenate(a) for a in (s_pix, s_pt, s_tri, s_w))
 
 
-def _expose(radiance: np.ndarray, scale: float, cfg: SimulateConfig, rng: np.random.Generator) -> np.ndarray:
-    """Radiance ``(H, W, 3)`` -> stored pixel values (uint8/uint16 PNG or float32 TIFF)."""
-    v = radiance / np.float32(scale)
-    if cfg.noise:
-        e = np.maximum(v, 0) * cfg.full_well
-        e = e + rng.normal(size=e.shape) * np.sqrt(e + cfg.read_noise**2)
-        v = (e / cfg.full_well).astype(np.float32)
-    if cfg.file_type == "tiff":
-        return np.maximum(v, 0).astype(np.float32)
-    vmax = 2**cfg.bit_depth - 1
-    dtype = np.uint16 if cfg.bit_depth == 16 else np.uint8
-    return np.round(np.clip(v, 0, 1) * vmax).astype(dtype)
-
-
-def _visible_samples(scene: Scene, rig: Rig, depths: dict[int, np.ndarray], spacing_mm: float) -> np.ndarray:
-    """Dense surface samples (object frame) seen, unoccluded, by at least two views."""
-    area = float(scene.mesh.area)
-    n = int(min(2_000_000, area / spacing_mm**2))
-    quiet = logging.getLogger("trimesh")
-    level = quiet.level
-    quiet.setLevel(logging.ERROR)  # it warns when the even sampling returns fewer points than asked: expected
-    try:
-        pts, _ = trimesh.sample.sample_surface_even(scene.mesh, n, radius=spacing_mm * 0.7, seed=0)
-    finally:
-        quiet.setLevel(level)
-    count = np.zeros(len(pts), int)
-    cam = rig.camera
-    for v, depth in depths.items():
-        R = rotation_z(rig.turntable.angles[v])
-        uv, z = cam.project(pts @ R.T)
-        ui, vi = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
-        inside = (ui >= 0) & (ui < cam.width) & (vi >= 0) & (vi < cam.height) & (z > 0)
-        dz = np.full(len(pts), np.inf)
-        dz[inside] = np.abs(depth[vi[inside], ui[inside]] - z[inside])
-        # visible: the depth map at its pixel is this surface (within a pixel footprint or two)
-        footprint = z / cam.K[0, 0]
-        count += (dz < np.maximum(0.5, 3 * footprint)).astype(int)
-    return pts[count >= 2]
-
-
-def _write_ply_points(path: Path, pts: np.ndarray) -> None:
-    with atomic_path(path) as tmp:
-        trimesh.PointCloud(pts).export(tmp, file_type="ply")
+def _shade(scene: Scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg: SimulateConfig, s_pt: np.ndarray,
+           s_tri: np.ndarray, s_w: np.ndarray) -> np.ndarray:
+    """``(n, 3 * n_photos)`` float32: each sample's RGB radiance in every photo, times its weight."""
+    n_ph = W_photos.shape[1]
+    sample_ph = np.empty((len(s_pt), 3 * n_ph), np.float32)
+    normals, uv = scene.surface_at(s_pt, s_tri)
+    mat = scene.material.evaluate(s_pt, normals, uv)
+    if cfg.shadows:
+        cell, centroids = led_cells(rig, cfg.shadow_cell_mm)
+        targets = centroids @ rotation_z(theta)  # LED cells in the object frame at this view
+    geo_n = scene.mesh.face_normals[s_tri]
+    # one lumitexel buffer for every chunk: a fresh 200 MB array per chunk costs page faults
+    buf = np.empty((min(cfg.chunk, len(s_pt)), 2, rig.n_leds), np.float32)
+    for s in range(0, len(s_pt), cfg.chunk):
+        sl = slice(s, s + cfg.chunk)
+        pts = SurfacePoints(s_pt[sl], normals[sl], mat.tangent[sl], mat.rho_d[sl], mat.rho_s[sl],
+                            mat.alpha_x[sl], mat.alpha_y[sl])
+        vis = shadow_visibility(scene, s_pt[sl], geo_n[sl], targets) if cfg.shadows else None  # (n, cells)
+        ds = render_diffuse_specular(pts, rig, theta, visibility=vis, visibility_cells=cell if cfg.shadows else None,
+                                     out=buf[:len(pts)])                                  # (n, 2, L)
+        prod = (ds.reshape(-1, rig.n_leds) @ W_photos).reshape(len(pts), 2, n_ph)
+        kd = (mat.rho_d[sl] / np.pi).astype(np.float32)                  # (n, 3)
+        ph = kd[:, :, None] * prod[:, None, 0] + prod[:, None, 1]         # (n, 3, n_ph)
+        sample_ph[sl] = ph.reshape(len(pts), -1) * s_w[sl, None].astype(np.float32)
+    return sample_ph
 
 
 # ---------------------------------------------------------------------- run
@@ -480,7 +296,7 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
         vdir = cap.view_dir(v)
         vdir.mkdir(parents=True, exist_ok=True)
         for k, name in enumerate(names):
-            write_image(cap.photo_path(v, name), _expose(r.photos[..., k], cap.photo_scale[name], cfg, rng))
+            write_image(cap.photo_path(v, name), expose(r.photos[..., k], cap.photo_scale[name], cfg, rng))
         write_png(vdir / "mask.png", (r.mask * 255).astype(np.uint8))
         gdir = gt / "views" / f"{v:02d}"
         gdir.mkdir(parents=True, exist_ok=True)
@@ -490,9 +306,8 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
         sizes = {str(f.relative_to(out)): f.stat().st_size for f in _view_files(cap, v, names)}
         write_text_atomic(vdir / DONE_MARKER, json.dumps({"sizes": sizes}))  # last: a killed run redoes this view
 
-    # a view's photos are exposed and written (~1 s, mostly libpng, which releases the GIL) while the
-    # next view renders; one view in flight bounds the memory. Measured on 4 views, alternating
-    # runs: 33.5 and 31.9 s against 34.4 and 34.5 s written in turn.
+    # a view's photos are exposed and written (mostly libpng, which releases the GIL) while the next
+    # view renders; one view in flight bounds the memory (measured: docs/results.md, "`lumimvs demo`")
     with ThreadPoolExecutor(1) as writer:
         pending = None
         for v in tqdm(todo, desc=f"simulate {scene.name}", unit="view", disable=not progress):
@@ -507,9 +322,6 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
             pending.result()
 
     if overwrite or not (gt / "samples.ply").exists():
-        with atomic_path(gt / "mesh.ply") as tmp:
-            scene.mesh.export(tmp, file_type="ply")
-        depths = {v: np.load(gt / "views" / f"{v:02d}" / "depth.npy") for v in range(rig.turntable.num_views)}
-        footprint = float(np.linalg.norm(rig.camera.center) / rig.camera.K[0, 0])
-        _write_ply_points(gt / "samples.ply", _visible_samples(scene, rig, depths, max(0.2, footprint / 2)))
+        write_surface_ground_truth(scene, rig, gt)
     return out
+

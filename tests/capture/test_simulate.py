@@ -179,7 +179,7 @@ def test_gt_samples_are_on_the_surface_and_seen_twice(small_capture):
 def test_threaded_shadow_rays_equal_one_call():
     import numba
 
-    from lumimvs.capture.simulate import _intersects_any
+    from lumimvs.capture.shadows import intersects_any
 
     rig = get_preset("lightstage-lite", scale=1 / 32)
     scene = load_scene("concave-bowl", rig.working_volume)
@@ -191,7 +191,7 @@ def test_threaded_shadow_rays_equal_one_call():
     before = numba.get_num_threads()
     numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
     try:
-        np.testing.assert_array_equal(_intersects_any(scene.mesh.ray, o, d), one)
+        np.testing.assert_array_equal(intersects_any(scene.mesh.ray, o, d), one)
     finally:
         numba.set_num_threads(before)
     assert 0.05 < one.mean() < 0.95
