@@ -45,13 +45,21 @@ def blueprint(scene: Scene):
     present = [p for p in PICTURES if p == "photo" or any(getattr(v, p) is not None for v in scene.views)]
     pictures = [rrb.Spatial2DView(name=p, origin="world/camera", contents=f"$origin/{p}") for p in present]
     hidden = [f"- world/camera/{p}" for p in PICTURES if p != "photo"]
+    target = _centre(scene)
+    # from behind and between the first two cameras: the object in the middle, the turntable's frusta around it
+    away = sum(_camera_centre(T) - target for T in scene.cams[:2]) / len(scene.cams[:2])
+    eye = rrb.EyeControls3D(position=target + 1.3 * away, look_target=target,
+                            eye_up=[0.0, 0.0, 1.0])
+    # the mesh starts hidden: it would cover the cloud and its error colours (one click in the blueprint panel shows it)
+    overrides = {"world/mesh": rrb.EntityBehavior(visible=False)} if scene.points is not None else None
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(rrb.Spatial3DView(name="object frame (mm)", origin="world", contents=["+ world/**", *hidden]),
+            rrb.Vertical(rrb.Spatial3DView(name="object frame (mm)", origin="world", contents=["+ world/**", *hidden],
+                                           eye_controls=eye, overrides=overrides),
                          rrb.TextDocumentView(name="info", origin="info"), row_shares=[5, 1]),
             rrb.Grid(*pictures),
             column_shares=[3, 2]),
-        rrb.TimePanel(state="collapsed"), collapse_panels=False)
+        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"), rrb.TimePanel(state="collapsed"))
 
 
 def log_scene(rec, scene: Scene) -> None:
@@ -61,18 +69,22 @@ def log_scene(rec, scene: Scene) -> None:
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     W, H = scene.size
     plane = 0.12 * float(np.linalg.norm(scene.capture.rig.camera.center))  # frusta a tenth of the camera distance deep
+    depths = [im.depth[im.depth > 0] for im in scene.views if im.depth is not None and (im.depth > 0).any()]
+    # one colour range for every view's depth (the 1-99 % depths), so that colours compare between views
+    depth_range = [float(x) for x in np.percentile(np.concatenate(depths), [1, 99])] if depths else None
     for v, (T, im) in enumerate(zip(scene.cams, scene.views)):
         pose = _object_from_camera(rr, T)
         pinhole = rr.Pinhole(image_from_camera=scene.K, resolution=[W, H], camera_xyz=rr.ViewCoordinates.RDF,
                              image_plane_distance=plane)
-        rec.log(f"world/cameras/{v:02d}", pose, pinhole, static=True)
+        rec.log(f"world/cameras/{v:02d}", pose, pinhole, rr.TransformAxes3D(0.0), static=True)  # frusta, no axes
         rec.set_time("view", sequence=v)
-        rec.log("world/camera", pose, pinhole)
+        rec.log("world/camera", pose, pinhole, rr.TransformAxes3D(0.0))
         rec.log("world/camera/photo", rr.Image(im.photo).compress(jpeg_quality=90))
         if im.features is not None:
             rec.log("world/camera/features", rr.Image(im.features).compress(jpeg_quality=90))
         if im.depth is not None:
-            rec.log("world/camera/depth", rr.DepthImage(im.depth, meter=1000.0, colormap="turbo"))  # mm: 1000 per metre
+            rec.log("world/camera/depth", rr.DepthImage(im.depth, meter=1000.0, colormap="turbo",
+                                                                 depth_range=depth_range))  # mm: 1000 per metre
         if im.normal is not None:
             rec.log("world/camera/normal", rr.Image(im.normal))
     if scene.points is not None:
@@ -99,7 +111,8 @@ def summary(scene: Scene) -> str:
         lines.append(f"points: {len(scene.points.xyz)} ({colour})")
     if scene.mesh is not None:
         what = "ground-truth mesh" if scene.kind == "capture" else "mesh"
-        lines.append(f"{what}: {len(scene.mesh.xyz)} vertices, {len(scene.mesh.faces)} faces (`{scene.mesh.path}`)")
+        shown = ", hidden at first: show it in the blueprint panel" if scene.points is not None else ""
+        lines.append(f"{what}: {len(scene.mesh.xyz)} vertices, {len(scene.mesh.faces)} faces (`{scene.mesh.path}`{shown})")
     lines += scene.notes
     return "\n\n".join(lines)
 
@@ -137,6 +150,19 @@ def show(scene: Scene, web: bool = False, port: int | None = None) -> str | None
     log_scene(rec, scene)
     rec.flush()
     return None
+
+
+def _camera_centre(cam_from_object: np.ndarray) -> np.ndarray:
+    return np.linalg.inv(np.asarray(cam_from_object, np.float64))[:3, 3]
+
+
+def _centre(scene: Scene) -> np.ndarray:
+    """Where the 3D view looks: the middle of the cloud (or mesh), else of the working volume."""
+    for s in (scene.points, scene.mesh):
+        if s is not None and len(s.xyz):
+            return np.median(np.asarray(s.xyz, np.float64), axis=0)
+    lo, hi = scene.capture.rig.working_volume
+    return (np.asarray(lo, np.float64) + np.asarray(hi, np.float64)) / 2
 
 
 def _object_from_camera(rr, cam_from_object: np.ndarray):
