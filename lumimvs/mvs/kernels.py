@@ -204,7 +204,8 @@ def _hyp_sources(ref, srcp, S, H, W, C, src_mask, has_mask, src_depth, geometric
             e0 = e1 = e2_ = e3 = 0.0
             c0 = c1 = c2 = c3 = 0.0
             mr0, mr1, mr2, mr3 = mr[0], mr[1], mr[2], mr[3]
-            # unsigned indices: numba then skips the negative-index wraparound of every load (~17 % faster)
+            # unsigned indices: numba then skips the negative-index wraparound of every load
+            # (docs/results.md, "Speed" of the multi-view stereo)
             uWC = np.uint64(WC)
             for i in range(nin):
                 b = np.uint64(tb[i])
@@ -262,6 +263,14 @@ def _hyp_sources(ref, srcp, S, H, W, C, src_mask, has_mask, src_depth, geometric
         cost_s[s] = min(max(c, 0.0), MAX_COST)
 
 
+@nb.njit(cache=True, inline="always")
+def _scratch(N, C, S):
+    """One pixel's work arrays: window taps (``N``), channels (``C``) and per-source results (``S``).
+    Inlined, so that numba sees the allocations in the parallel loop (and may hoist them) as before."""
+    return (np.empty(N, np.int64), np.empty(N, np.int64), np.empty(N), np.empty(N), np.empty(N), np.empty(N * C),
+            np.empty(C), np.empty(N, np.int64), np.empty(4 * N), np.empty(S), np.empty(S), np.empty(S))
+
+
 @nb.njit(parallel=True, cache=True, fastmath=_FM)
 def multiview_costs(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric, K, Kinv, R, t, centers, offy, offx,
                     spatial, color_norm, y, x, depth, normal, active, cos_min_tri, min_variance, mean_norm, top_k,
@@ -274,18 +283,7 @@ def multiview_costs(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric
     Mh, P = depth.shape
     k = min(top_k, S)
     for p in nb.prange(P):
-        qxs = np.empty(N, np.int64)
-        qys = np.empty(N, np.int64)
-        qxf = np.empty(N)
-        qyf = np.empty(N)
-        ws = np.empty(N)
-        wrc = np.empty(N * C)
-        mr = np.empty(C)
-        tb = np.empty(N, np.int64)
-        tw = np.empty(4 * N)
-        cost_s = np.empty(S)
-        cos_s = np.empty(S)
-        fb_s = np.empty(S)
+        qxs, qys, qxf, qyf, ws, wrc, mr, tb, tw, cost_s, cos_s, fb_s = _scratch(N, C, S)
         order = np.empty(S, np.int64)
         cy, cx = y[p], x[p]
         nin, var_r = _ref_window(ref, cy, cx, offy, offx, spatial, color_norm, qxs, qys, qxf, qyf, ws, wrc, mr)
@@ -329,18 +327,7 @@ def source_details(ref, srcp, S, H, W, src_mask, has_mask, src_depth, geometric,
     N = offy.shape[0]
     P = depth.shape[0]
     for p in nb.prange(P):
-        qxs = np.empty(N, np.int64)
-        qys = np.empty(N, np.int64)
-        qxf = np.empty(N)
-        qyf = np.empty(N)
-        ws = np.empty(N)
-        wrc = np.empty(N * C)
-        mr = np.empty(C)
-        tb = np.empty(N, np.int64)
-        tw = np.empty(4 * N)
-        cost_s = np.empty(S)
-        cos_s = np.empty(S)
-        fb_s = np.empty(S)
+        qxs, qys, qxf, qyf, ws, wrc, mr, tb, tw, cost_s, cos_s, fb_s = _scratch(N, C, S)
         cy, cx = y[p], x[p]
         nin, var_r = _ref_window(ref, cy, cx, offy, offx, spatial, color_norm, qxs, qys, qxf, qyf, ws, wrc, mr)
         _hyp_sources(ref, srcp, S, H, W, C, src_mask, has_mask, src_depth, geometric, K, Kinv, R, t, centers,
