@@ -3,7 +3,15 @@
 import numpy as np
 
 from lumimvs.render.points import SurfacePoints
-from lumimvs.render.sampling import _orthonormal_tangents
+
+
+def orthonormal_tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors orthogonal to unit normals ``n (P, 3)`` and to each other (cross products with
+    the coordinate axis least aligned with each normal; not the library's construction)."""
+    axis = np.eye(3)[np.argmin(np.abs(n), axis=1)]
+    t1 = np.cross(n, axis)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return t1, np.cross(n, t1)
 
 
 def random_points(rng: np.random.Generator, P: int, channels: int | None = None, radius: float = 60.0,
@@ -11,7 +19,7 @@ def random_points(rng: np.random.Generator, P: int, channels: int | None = None,
     """Random points near the turntable with random frames and GGX materials."""
     n = rng.normal(size=(P, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    t1, t2 = _orthonormal_tangents(n)
+    t1, t2 = orthonormal_tangents(n)
     phi = rng.uniform(0, np.pi, P)
     tangent = np.cos(phi)[:, None] * t1 + np.sin(phi)[:, None] * t2
     rho_d = rng.uniform(0, 1, P) if channels is None else rng.uniform(0, 1, (P, channels))

@@ -172,28 +172,25 @@ def test_sparse_text_model_read_by_pycolmap(tmp_path):
     pycolmap = pytest.importorskip("pycolmap")
     from scipy.spatial.transform import Rotation
 
-    from lumimvs.io.colmap import _quaternion, write_sparse_text
+    from lumimvs.io.colmap import write_sparse_text
 
     rng = np.random.default_rng(2)
     K = np.array([[300.0, 0, 63.0], [0, 310.0, 47.5], [0, 0, 1]])
+    # random rotations, and half turns (trace -1: the quaternion's other branches)
+    rotations = list(Rotation.random(6, random_state=3).as_matrix()) + [np.diag(d) for d in ([1.0, -1, -1], [-1.0, 1, -1],
+                                                                                           [-1.0, -1, 1])]
     cams = []
-    for q in Rotation.random(6, random_state=3).as_matrix():  # random rotations
+    for q in rotations:
         T = np.eye(4)
         T[:3, :3] = q
         T[:3, 3] = -q @ (-(q.T @ [0, 0, 1.0]) * 400)             # camera 400 mm from the origin, looking at it
         cams.append(T)
-    half_turns = [np.diag(d) for d in ([1.0, -1, -1], [-1.0, 1, -1], [-1.0, -1, 1])]  # trace -1: the other branches
-    for R in [T[:3, :3] for T in cams] + half_turns:
-        qw, qx, qy, qz = _quaternion(R)
-        assert np.allclose(Rotation.from_quat([qx, qy, qz, qw]).as_matrix(), R, atol=1e-12)
-    for T in cams:
-        qw, qx, qy, qz = _quaternion(T[:3, :3])
-        assert np.allclose(Rotation.from_quat([qx, qy, qz, qw]).as_matrix(), T[:3, :3], atol=1e-12)
     pts = rng.normal(scale=20, size=(5, 3))
-    write_sparse_text(tmp_path, K, 128, 96, cams, [f"{i}.png" for i in range(6)], pts, [[0, 1], [2, 3, 4], [5, 0], [1, 2], []])
+    write_sparse_text(tmp_path, K, 128, 96, cams, [f"{i}.png" for i in range(len(cams))], pts,
+                      [[0, 1], [2, 3, 4], [5, 0], [1, 2], []])
     rec = pycolmap.Reconstruction(str(tmp_path))
     assert rec.num_points3D() == 4 and rec.compute_mean_reprojection_error() < 1e-9
     for i, T in enumerate(cams):
         assert np.allclose(rec.image(i + 1).cam_from_world().matrix(), T[:3], atol=1e-12)
     with pytest.raises(FormatError, match="skew"):
-        write_sparse_text(tmp_path, K + np.array([[0, 1, 0], [0, 0, 0], [0, 0, 0]]), 128, 96, cams, list("abcdef"))
+        write_sparse_text(tmp_path, K + np.array([[0, 1, 0], [0, 0, 0], [0, 0, 0]]), 128, 96, cams, list("abcdefghi"))
