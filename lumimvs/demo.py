@@ -7,6 +7,8 @@ skip finished views), so a rerun only redraws the report::
     DIR/capture/                    the simulated capture (lumimvs.capture.simulate)
     DIR/<method>/points.ply         each method's reconstruction (lumimvs.pipeline), with metrics.json
     DIR/inputs.png, depth.png, clouds.png, errors.png
+    DIR/features/mesh.ply           screened Poisson of the features' cloud, with mesh_metrics.json (lumimvs.mesh)
+    DIR/view.rrd                    the features reconstruction for the rerun viewer (lumimvs view)
     DIR/report.md                   table and pictures; its last line is the JSON of benchmarks/quality.py
     DIR/demo.json                   the resolved configuration and the results
 
@@ -318,6 +320,69 @@ def draw_error_bars(results: dict, out: Path) -> Path:
     return out
 
 
+# ----------------------------------------------------------------------------- mesh and viewer
+MESH_DEPTH = 8
+"""Poisson depth of the demo's mesh: cells of ~0.5 mm over the object, about a pixel's footprint at 512 x 375."""
+MESH_SAMPLE_SPACING = 0.25
+"""Spacing (mm) of the mesh samples its accuracy is measured on: half the smallest tau (the evaluation's
+default, a fifth of it, took 2.5 min on the 12-view demo at 256 x 188; this, with the Poisson, 38 s)."""
+
+
+def mesh_and_metrics(rec: Path, capture_dir: Path, taus, overwrite: bool = False) -> dict | None:
+    """``REC/mesh.ply`` (redone when older than ``points.ply``) and its metrics against the ground
+    truth (``evaluate.mesh_metrics``) beside the cloud's (``REC/metrics.json``); ``None`` without
+    pymeshlab (the ``mesh`` extra)."""
+    try:
+        from lumimvs.mesh.poisson import poisson_mesh, write_mesh_ply
+    except ImportError:
+        return None
+    from lumimvs.evaluate.mesh_metrics import evaluate_mesh_against_capture
+    from lumimvs.io.ply import read_points_ply
+
+    t0 = time.perf_counter()
+    ply, mesh = rec / "points.ply", rec / "mesh.ply"
+    if overwrite or not mesh.is_file() or mesh.stat().st_mtime_ns < ply.stat().st_mtime_ns:
+        try:
+            V, F = poisson_mesh(*read_points_ply(ply), depth=MESH_DEPTH)
+        except ImportError:  # pymeshlab is imported when the mesh is made
+            return None
+        write_mesh_ply(mesh, V, F)
+    mpath = rec / "mesh_metrics.json"
+    old = json.loads(mpath.read_text()) if mpath.is_file() and mpath.stat().st_mtime_ns >= mesh.stat().st_mtime_ns else {}
+    if old.get("tau") == [float(t) for t in taus] and old.get("spacing") == MESH_SAMPLE_SPACING:
+        m = old  # the mesh has not changed since it was measured
+    else:
+        m = evaluate_mesh_against_capture(mesh, capture_dir, list(taus), spacing=MESH_SAMPLE_SPACING)
+        m["spacing"] = MESH_SAMPLE_SPACING
+        write_json_atomic(mpath, m)
+    cloud = json.loads((rec / "metrics.json").read_text())
+    return {"mesh": str(mesh), "mesh_metrics": m, "cloud_chamfer": cloud["chamfer"], "seconds": time.perf_counter() - t0}
+
+
+def save_viewer(rec: Path, out: Path) -> tuple[Path | None, float]:
+    """The reconstruction as a rerun recording (``lumimvs view REC --save OUT``); ``None`` without rerun."""
+    try:
+        import rerun  # noqa: F401
+    except ImportError:
+        return None, 0.0
+    from lumimvs.view.record import save_recording
+    from lumimvs.view.scene import load_scene
+
+    t0 = time.perf_counter()
+    return save_recording(load_scene(rec), out, overwrite=True), time.perf_counter() - t0
+
+
+def surface_table(results: dict, mesh: dict) -> str:
+    """Markdown: the features cloud and its mesh at every tau, and their Chamfer distances."""
+    r, m = results["features"], mesh["mesh_metrics"]
+    head = "| features | " + " | ".join(f"acc / comp / F @ {t:g} mm" for t in r["taus"]) + " | Chamfer, mm |"
+    rows = [head, "|---|" + "---|" * (len(r["taus"]) + 1)]
+    for name, x, ch in (("point cloud", r, mesh["cloud_chamfer"]), ("mesh (Poisson)", m, m["chamfer"])):
+        cells = [f"{100 * a:.1f} / {100 * c:.1f} / {100 * f:.1f}" for a, c, f in zip(x["accuracy"], x["completeness"], x["fscore"])]
+        rows.append(f"| {name} | " + " | ".join(cells) + f" | {ch:.3f} |")
+    return "\n".join(rows)
+
+
 # ----------------------------------------------------------------------------------- the demo
 def quality_json(scene: str, results: dict, tau: float = 1.0) -> dict:
     """The JSON line of ``benchmarks/quality.py`` for one scene."""
@@ -343,6 +408,10 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, progress: bool = Tr
         "clouds": draw_clouds(capture_dir, results, out / "clouds.png", tau),
         "errors": draw_error_bars(results, out / "errors.png"),
     }
+    mesh, viewer, t_view = None, None, 0.0
+    if "features" in results:
+        mesh = mesh_and_metrics(out / "features", capture_dir, cfg.taus, overwrite)
+        viewer, t_view = save_viewer(out / "features", out / "view.rrd")
     total = time.perf_counter() - t0
     line = json.dumps(quality_json(cfg.scene, results, tau))
     from lumimvs.capture.format import load_capture
@@ -368,17 +437,38 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, progress: bool = Tr
         "## Depth maps", "", f"![depth]({pics['depth'].name})", "",
         f"## Point clouds, coloured by error (0 .. {2 * tau:g} mm)", "", f"![clouds]({pics['clouds'].name})", "",
         "## Accuracy and completeness", "", f"![errors]({pics['errors'].name})", "",
+        *_mesh_and_viewer_lines(results, mesh, viewer, t_view),
         "Point clouds (PLY, object frame, mm): " + ", ".join(f"`{Path(r['points']).relative_to(out)}`" for r in results.values()),
         "",
         line,
     ]
     report = write_text_atomic(out / "report.md", "\n".join(lines) + "\n")
     write_json_atomic(out / "demo.json", {"config": cfg.to_dict(), "results": results, "seconds": total,
-                                          "capture_seconds": t_sim})
+                                          "capture_seconds": t_sim, "mesh": mesh, "viewer_seconds": t_view,
+                                          "viewer": None if viewer is None else str(viewer)})
     print(results_table(results))
     print(f"wrote {report} ({total:.0f} s)")
     print(line)
     return report
+
+
+def _mesh_and_viewer_lines(results: dict, mesh: dict | None, viewer: Path | None, t_view: float) -> list[str]:
+    if "features" not in results:
+        return []
+    lines = ["## The features' surface", ""]
+    if mesh is None:
+        lines += ["No mesh: `pip install 'lumimvs[mesh]'` (pymeshlab) and rerun the demo.", ""]
+    else:
+        lines += [f"Screened Poisson (`lumimvs mesh --depth {MESH_DEPTH}`) of the fused cloud, measured by "
+                  "`lumimvs.evaluate.mesh_metrics` (accuracy on area-weighted samples of the mesh) beside the cloud; "
+                  f"{mesh['seconds']:.0f} s with its evaluation.", "", surface_table(results, mesh), "",
+                  "Mesh (PLY, object frame, mm): `features/mesh.ply`.", ""]
+    if viewer is None:
+        lines += ["No viewer recording: `pip install 'lumimvs[view]'` (rerun) and rerun the demo.", ""]
+    else:
+        lines += [f"In 3D: [`{viewer.name}`]({viewer.name}) (cameras, photos, features, depth and normal maps, the cloud "
+                  f"coloured by error, the mesh; written in {t_view:.0f} s): open it with `rerun {viewer.name}`.", ""]
+    return lines
 
 
 def _footprint(cap) -> float:
