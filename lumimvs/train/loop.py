@@ -146,7 +146,8 @@ def train_phases(net: FeatureNet, cfg, phase_steps: dict[str, int], draw: Callab
         from tqdm import tqdm
 
         bar = tqdm(total=total, initial=step, unit="step", dynamic_ncols=True, desc=desc)
-    win_t0, start_step, had_ckpt = time.perf_counter(), step, ckpt_path.exists()
+    # a resumed run has a checkpoint, a new one none: known alike on every rank, unlike the file system
+    win_t0, start_step, had_ckpt = time.perf_counter(), step, ckpt_phase is not None
     signals = (signal.SIGINT, signal.SIGTERM) if dist.active else (signal.SIGINT,)
     log = open(log_path, "a") if dist.is_main else None
     try:
