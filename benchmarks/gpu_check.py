@@ -9,7 +9,7 @@ rewritten after every section, so a run cut short keeps what it measured):
   ``tests/render/test_lumitexel.py`` (``max(1e-5, 2e-6 / min(alpha))``; twice it between two float32
   renderers, once each against the float64 reference on a subset), and M light evaluations/s of each;
 * ``train``: steps/s of the joint phase of the paper-rig network with the trainer's own step
-  (``sample_training_batch`` on the CPU, ``_phase_loss``, the trainer's Adam, its CPU noise generator)
+  (``sample_training_batch`` on the CPU, ``phase_loss``, the trainer's Adam, its CPU noise generator)
   at k = 25 and a larger k on the device and on the CPU, plus the network alone (device-resident
   batches) at k = 25 / 256 / 1024 to show how the GPU scales;
 * ``features``: seconds per million feature vectors (``FeatureInference``, the shipped model) and
@@ -240,7 +240,8 @@ def section_train(ctx: Ctx):
     from lumimvs.model import FeatureNet, NetworkConfig
     from lumimvs.render.sampling import sample_training_batch
     from lumimvs.rig import get_preset
-    from lumimvs.train.trainer import TrainConfig, _make_optimizer, _phase_loss, _phase_params
+    from lumimvs.train.config import TrainConfig
+    from lumimvs.train.loop import make_optimizer, phase_loss, phase_params
 
     s = ctx.size
     rig = get_preset("lightstage-paper")
@@ -251,10 +252,10 @@ def section_train(ctx: Ctx):
         cfg = TrainConfig(rig=rig.name, k=k)
         torch.manual_seed(0)
         net = FeatureNet(NetworkConfig(n_leds=L)).to(device).train()
-        gen = torch.Generator(device="cpu")  # the trainer's noise generator (lumimvs.train.trainer.initial_state)
+        gen = torch.Generator(device="cpu")  # the trainer's noise generator (lumimvs.train.distributed.seeded_generators)
         gen.manual_seed(0)
         net.set_generator(gen)
-        opt = _make_optimizer(_phase_params(net, "joint"), cfg.lr)
+        opt = make_optimizer(phase_params(net, "joint"), cfg.lr)
         rng = np.random.default_rng(0)
         buf = np.empty((2 * k, 1, L), np.float32)
         pre = None
@@ -280,7 +281,7 @@ def section_train(ctx: Ctx):
                 x, v = torch.from_numpy(x_np).to(device), torch.from_numpy(v_np).to(device)
             else:
                 x, v = pre[i % len(pre)]
-            loss, _ = _phase_loss(net, "joint", x, v, cfg)
+            loss, _ = phase_loss(net, "joint", x, v, cfg)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -1,7 +1,7 @@
 """Training steps per second at k = 25 on the paper rig (rendering + network + Adam), and where the time goes.
 
-Runs the trainer's own step (``lumimvs.train.trainer``: ``sample_training_batch``, ``_phase_loss``,
-``_make_optimizer``) for each phase and reports steps/s, the share of time spent rendering the
+Runs the trainer's own step (``lumimvs.train.loop``: ``sample_training_batch``, ``phase_loss``,
+``make_optimizer``) for each phase and reports steps/s, the share of time spent rendering the
 training lumitexels, and the split of the rest into forward, backward and optimiser. The schedule
 figure weights the phases like the paper's 100K + 100K + 300K. Target (issue 3): >= 40 steps/s on a
 2-core machine, so 400 K+ steps fit in under 3 hours.
@@ -25,20 +25,15 @@ from _common import finish, print_table
 from lumimvs.model import FeatureNet, NetworkConfig
 from lumimvs.render.sampling import sample_training_batch
 from lumimvs.rig import get_preset
-from lumimvs.train.trainer import (
-    PHASE_SHARES,
-    TrainConfig,
-    _make_optimizer,
-    _phase_loss,
-    _phase_params,
-)
+from lumimvs.train.config import PHASE_SHARES, TrainConfig
+from lumimvs.train.loop import make_optimizer, phase_loss, phase_params
 
 
 def time_phase(rig, phase: str, steps: int, warmup: int, k: int = 25) -> dict:
     cfg = TrainConfig(rig=rig.name, k=k)
     torch.manual_seed(0)
     net = FeatureNet(NetworkConfig(n_leds=rig.n_leds)).train()
-    opt = _make_optimizer(_phase_params(net, phase), cfg.lr)
+    opt = make_optimizer(phase_params(net, phase), cfg.lr)
     rng = np.random.default_rng(0)
     buf = np.empty((2 * k, 1, rig.n_leds), np.float32)
     t = {"render": 0.0, "forward": 0.0, "backward": 0.0, "optimizer": 0.0}
@@ -51,7 +46,7 @@ def time_phase(rig, phase: str, steps: int, warmup: int, k: int = 25) -> dict:
         batch = sample_training_batch(rig, k, rng, out=buf)
         x, v = torch.from_numpy(batch.lumitexels), torch.from_numpy(batch.view_spec)
         t1 = time.perf_counter()
-        loss, _ = _phase_loss(net, phase, x, v, cfg)
+        loss, _ = phase_loss(net, phase, x, v, cfg)
         t2 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
         loss.backward()

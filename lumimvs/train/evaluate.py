@@ -5,7 +5,7 @@ pairs per batch, averaged over many batches. Features that carry no information 
 ``k ln k = 80.47``; the paper's two-branch network 10.33.
 
 The held-out set is drawn from its own seed stream (``EVAL_SEED`` with the tag ``_EVAL_STREAM``),
-which no training run uses (``TrainConfig`` draws from ``[seed, _TRAIN_STREAM]``), so the set is
+which no training run uses (``TrainConfig`` draws from ``[seed, TRAIN_STREAM]`` and its ranks' streams), so the set is
 the same for every model of a rig and never seen in training. The network runs in evaluation mode
 (no measurement noise). The standard error over batches is reported with the mean; with 200
 batches it is 0.1-0.3 (measured: a random-init network 0.09 / 0.11 on the paper / lite rig,
@@ -28,7 +28,7 @@ from lumimvs.render.sampling import SamplingConfig, sample_training_batch
 
 #: Seed of the held-out set (the same for every model, so numbers are comparable).
 EVAL_SEED = 20211011
-#: Second word of the held-out seed sequence; training uses another (see trainer._TRAIN_STREAM).
+#: Second word of the held-out seed sequence; training uses another (``lumimvs.train.tasks.lightstage.TRAIN_STREAM``).
 _EVAL_STREAM = 0xE7A1
 DEFAULT_BATCHES = 200
 
