@@ -30,11 +30,19 @@ def photographed_model_sha(capture, model) -> str | None:
     if not capture.has_set("model"):
         return sha
     shown = capture.pattern_set("model").meta.get("weights_sha256")
-    if shown is not None and sha is not None and shown != sha:
+    if shown is not None and sha is not None and shown != sha and not same_patterns_as(card, shown):
         raise LumimvsError(f"{capture.root / 'capture.json'}: its 'model' photos show the patterns of the model "
                            f"with weights {shown[:12]} ({capture.pattern_set('model').meta.get('model', '?')}), not of "
                            f"{folder} ({sha[:12]}); re-simulate the capture with this model or pass the one it was taken with")
     return sha
+
+
+def same_patterns_as(card: dict, weights_sha256: str) -> bool:
+    """Whether the model of ``card`` has the pattern layers of the model with ``weights_sha256``:
+    it was fine-tuned from that model with ``--freeze-patterns`` (the patterns stay bit-identical,
+    ``tests/train/test_trainer.py``), so it reads the photos taken with that model's patterns."""
+    init = card.get("init_model") or {}
+    return bool((card.get("train_config") or {}).get("freeze_patterns")) and init.get("weights_sha256") == weights_sha256
 
 
 @register
