@@ -21,9 +21,7 @@ KNOWN_CYCLES: dict[frozenset[str], str] = {}
 """Cycles that exist and are owned elsewhere (docs/architecture.md, "What remains"); a fixed one
 must be taken out of this list."""
 
-KNOWN_PRIVATE = {
-    ("lumimvs.evaluate.mesh_metrics", "lumimvs.evaluate.geometry", "_taus"): "work in progress; use check_taus",
-}
+KNOWN_PRIVATE: dict[tuple[str, str, str], str] = {}
 """Private names imported across modules that are owned elsewhere (as ``KNOWN_CYCLES``)."""
 
 

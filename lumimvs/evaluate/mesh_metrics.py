@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from lumimvs.errors import FormatError, LumimvsError
-from lumimvs.evaluate.geometry import _taus, metrics_from_distances, sample_mesh_surface
+from lumimvs.evaluate.geometry import check_taus, metrics_from_distances, sample_mesh_surface
 
 
 def mesh_samples(vertices, faces, spacing: float, seed: int = 0) -> np.ndarray:
@@ -31,7 +31,7 @@ def evaluate_mesh(vertices, faces, gt_points, taus: float | Sequence[float] = 0.
     samples of the whole surface, accuracy; default ``gt_points``). ``spacing``: of the mesh samples,
     default a tenth of the smallest tau. Returns the keys of ``evaluate_points`` plus
     ``n_samples`` and ``area`` (mm^2)."""
-    scalar, tl = _taus(taus)
+    scalar, tl = check_taus(taus)
     spacing = float(spacing or min(tl) / 10)
     S = mesh_samples(vertices, faces, spacing)
     G = np.asarray(gt_points, np.float64).reshape(-1, 3)
@@ -75,7 +75,7 @@ def evaluate_mesh_against_capture(mesh_path: str | Path, capture_dir: str | Path
     from lumimvs.evaluate.against_gt import ground_truth
 
     tl = [float(t) for t in taus]
-    _taus(tl)
+    check_taus(tl)
     V, F = read_mesh(mesh_path)
     S = mesh_samples(V, F, float(spacing or max(min(tl) / 5, 0.1)))  # the ground truth itself is sampled 0.1 mm apart
     g = ground_truth(capture_dir)
