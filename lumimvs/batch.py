@@ -1,6 +1,9 @@
 """``lumimvs batch``: many captures, each reconstructed into ``ROOT/<capture name>/`` exactly as its
-own ``lumimvs reconstruct`` would, one capture after another, each capture's per-view PatchMatch
-tasks on the executor (``lumimvs.executors``). A rerun resumes every capture where it stopped."""
+own ``lumimvs reconstruct`` would, each capture's per-view tasks (features, PatchMatch) on the
+executor (``lumimvs.executors``). With the serial executor the captures run one after another; with
+Ray each capture's driver runs in a thread of its own, so that the tasks of all captures share the
+cluster at once (the drivers only submit tasks, wait, fit the PCA and fuse). A rerun resumes every
+capture where it stopped."""
 
 from __future__ import annotations
 
@@ -37,13 +40,31 @@ def run_batch(cfg, captures, root: str | Path, executor=None, overwrite: bool = 
 
     jobs = batch_outputs(captures, root)
     ex = executor or executors.current()
-    plys = []
     with executors.use(ex):
-        for i, (cap, rec) in enumerate(jobs):
+        if ex.name != "ray" or len(jobs) < 2:
+            plys = []
+            for i, (cap, rec) in enumerate(jobs):
+                if progress:
+                    click.echo(f"[{i + 1}/{len(jobs)}] {cap} -> {rec}", err=True)
+                plys.append(run(cfg, cap, rec, overwrite=overwrite, progress=progress))
+            return plys
+        from concurrent.futures import ThreadPoolExecutor
+
+        def one(job):
+            cap, rec = job
+            ply = run(cfg, cap, rec, overwrite=overwrite, progress=False)  # one bar per capture would interleave
             if progress:
-                click.echo(f"[{i + 1}/{len(jobs)}] {cap} -> {rec}", err=True)
-            plys.append(run(cfg, cap, rec, overwrite=overwrite, progress=progress))
-    return plys
+                click.echo(f"done {cap} -> {rec}", err=True)
+            return ply
+
+        if progress:
+            click.echo(f"{len(jobs)} captures at once on {ex.name}", err=True)
+        with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
+            futures = [pool.submit(one, job) for job in jobs]
+        errors = [f.exception() for f in futures if f.exception() is not None]
+        if errors:  # every other capture has finished; the first failure is raised
+            raise errors[0]
+        return [f.result() for f in futures]
 
 
 def register(cli: click.Group) -> None:

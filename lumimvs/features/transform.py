@@ -14,12 +14,23 @@ Output folder::
     OUT/features/pca.json   the PCA (features, albedo-normal)
     OUT/masks/NN.png        the object mask used (8-bit)
     OUT/features/config.json
+    OUT/features/partial/   while the stage runs (a method with per-view tasks): per view its raw
+                            features, final mask and saturated count (NN.npz), written by its task;
+                            a rerun after a kill keeps the views there; removed when the stage ends
+
+A method with ``per_view_tasks`` (the learned features) runs one task per view on the current
+executor (``lumimvs.executors``): the network on the view's measurements, its raw features written
+to ``partial/NN.npz`` atomically; the driver then fits the one PCA over all views (the same samples
+and seed as in one process) and writes the maps. ``measurement_noise`` draws from one generator
+across the views in order, so with it each view's task waits for the previous one and starts from
+the generator state that one saved.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -193,13 +204,70 @@ def _preview(path: Path, fmap: np.ndarray, mask: np.ndarray, lo: np.ndarray, hi:
     write_png(path, (img * 255 + 0.5).astype(np.uint8))
 
 
+def feature_view(method_name: str, capture_dir: str, cfg: FeatureConfig, v: int, path: str,
+                 rng_from: str | None) -> int:
+    """The task of view ``v`` of a method with ``per_view_tasks``: its raw features, mask after
+    saturation and saturated count into ``path`` (``partial/NN.npz``, atomically), with the state of
+    the noise generator after the view. ``rng_from``: the previous view's file, whose generator
+    state this view continues (``None``: a generator seeded with ``cfg.seed``)."""
+    capture = ScreenedCapture.of(load_capture(capture_dir))
+    rng = np.random.default_rng(cfg.seed)
+    if rng_from is not None:
+        with np.load(rng_from) as prev:
+            rng.bit_generator.state = json.loads(str(prev["rng_state"]))
+    feats, mask, saturated = get_method(method_name).view_task(capture, cfg, v, view_mask(capture, v), rng)
+    with atomic_path(Path(path)) as tmp:
+        np.savez(tmp, features=feats, mask=mask, saturated=np.int64(saturated),
+                 rng_state=np.array(json.dumps(rng.bit_generator.state)))
+    return v
+
+
+def _features_by_tasks(method, cfg: FeatureConfig, capture: Capture, scratch: Path, key: dict, overwrite: bool,
+                       progress: bool, executor) -> tuple[list, list, list]:
+    """``feature_view`` of every view not yet in ``scratch`` (a folder of another ``key`` is emptied
+    first) on ``executor``; returns per view the features, masks and saturated counts."""
+    from lumimvs import executors
+
+    method.check(capture, cfg)
+    key_file = scratch / "key.json"
+    key = json.loads(json.dumps(key))  # as read back
+    if scratch.exists() and (overwrite or not key_file.is_file() or json.loads(key_file.read_text()) != key):
+        shutil.rmtree(scratch)
+    if not key_file.is_file():
+        write_json_atomic(key_file, key)
+    ex = executor or executors.current()
+    V = capture.num_views
+    path = lambda v: scratch / f"{v:02d}.npz"  # noqa: E731
+    chained = cfg.measurement_noise > 0  # one generator across the views, in order
+    gpu = resolve_device(cfg.device).type == "cuda"
+    futures, prev = [], None
+    for v in range(V):
+        if path(v).is_file():
+            prev = None
+            continue
+        rng_from = str(path(v - 1)) if chained and v > 0 else None
+        prev = ex.submit(feature_view, method.name, str(capture.root), cfg, v, str(path(v)), rng_from, gpu=gpu,
+                         after=[prev] if chained and prev is not None else [])
+        futures.append(prev)
+    ex.gather(futures, desc=method.name, progress=progress)
+    per_view, masks, saturated = [], [], []
+    for v in range(V):
+        with np.load(path(v)) as z:
+            per_view.append(z["features"])
+            masks.append(z["mask"])
+            saturated.append(int(z["saturated"]))
+    return per_view, masks, saturated
+
+
 def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
-        progress: bool = True) -> Path:
+        progress: bool = True, executor=None) -> Path:
     """Write ``OUT/features/NN.npy`` for every view of the capture; returns ``OUT/features``.
 
     ``config.json`` (written last) records what the maps were made from (``made_from``: the
     capture's identity and the model weights, ``lumimvs.io.provenance``) and the settings; a rerun
-    returns the maps only if both are the same, and refuses otherwise unless ``overwrite``."""
+    returns the maps only if both are the same, and refuses otherwise unless ``overwrite``.
+    ``executor``: where the per-view tasks of a method with ``per_view_tasks`` run (default:
+    ``lumimvs.executors.current()``)."""
     cfg.validate()
     out = check_output_dir(out_dir)
     capture = ScreenedCapture.of(load_capture(capture_dir))
@@ -220,15 +288,21 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
             load_npy(fdir / f"{v:02d}.npy", ndim=3, mmap=True)
         return fdir
     V = capture.num_views
-    masks = [view_mask(capture, v) for v in range(V)]
-    saturated = [0] * V
-    rng = np.random.default_rng(cfg.seed)
-    per_view = method.view_features(capture, cfg, masks, saturated, rng, progress)
+    scratch = fdir / "partial"
+    if getattr(method, "per_view_tasks", False):
+        key = {"made_from": made_from, "config": cfg.to_dict()}
+        per_view, masks, saturated = _features_by_tasks(method, cfg, capture, scratch, key, overwrite, progress,
+                                                        executor)
+    else:
+        masks = [view_mask(capture, v) for v in range(V)]
+        saturated = [0] * V
+        rng = np.random.default_rng(cfg.seed)
+        per_view = method.view_features(capture, cfg, masks, saturated, rng, progress)
     pca: PCA | None = None
     if method.always_pca or per_view[0].shape[1] > cfg.pca_components:
         pca = fit_pca(np.concatenate(per_view), cfg.pca_components, seed=cfg.seed)
         per_view = [pca.transform(f) for f in per_view]
-    fdir.mkdir(parents=True, exist_ok=True)  # nothing is written before every photo has been read
+    fdir.mkdir(parents=True, exist_ok=True)  # no map is written before every photo has been read
     mdir.mkdir(parents=True, exist_ok=True)
     if pca is not None:
         pca.save(fdir / "pca.json")
@@ -251,4 +325,5 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
     if pca is not None:
         doc["pca_explained_fraction"] = pca.to_dict()["explained_fraction"]
     write_json_atomic(done, doc)
+    shutil.rmtree(scratch, ignore_errors=True)
     return fdir

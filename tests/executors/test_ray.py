@@ -1,5 +1,6 @@
 """The Ray executor on a local two-CPU cluster (one session for the module): the same bytes as the
-serial executor, a failed task and its rerun, ``lumimvs batch``."""
+serial executor, a failed task and its rerun, ``lumimvs batch``; the learned features' per-view
+tasks likewise."""
 
 import os
 import shutil
@@ -12,6 +13,7 @@ ray = pytest.importorskip("ray")
 from executor_helpers import PM_ARGS, outputs  # noqa: E402
 
 from lumimvs.cli import main  # noqa: E402
+from lumimvs.features.transform import feature_view  # noqa: E402
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -76,3 +78,71 @@ def test_batch_gives_each_capture_its_serial_result(egg_captures, tmp_path):
     assert main(["batch", *[str(c) for c, _ in egg_captures], "--out", str(root), *PM_ARGS, "--executor", "ray"]) == 0
     for cap, ref in egg_captures:
         assert outputs(root / cap.name) == outputs(ref), cap.name
+
+
+@pytest.fixture(scope="module")
+def learned_capture(tmp_path_factory):
+    """A 4-view capture photographed with a (random) model's patterns, and the model."""
+    import torch
+
+    from lumimvs.capture.simulate import SimulateConfig
+    from lumimvs.capture.simulate import run as simulate
+    from lumimvs.model import FeatureNet, NetworkConfig, save_model
+    from lumimvs.rig import get_preset
+
+    root = tmp_path_factory.mktemp("learned")
+    rig = get_preset("lightstage-lite")
+    torch.manual_seed(0)
+    save_model(FeatureNet(NetworkConfig(n_leds=rig.n_leds)), root / "model", {"rig_fingerprint": rig.fingerprint()})
+    cap = simulate(SimulateConfig(scene="painted-egg", rig="lightstage-lite", scale=0.03, views=4, patterns=("model",),
+                                  model=str(root / "model"), supersample=1, shadows=False, noise=False),
+                   root / "cap", progress=False)
+    return cap, root / "model"
+
+
+def _features(rec):
+    return {str(p.relative_to(rec)): p.read_bytes() for p in sorted(rec.rglob("*")) if p.is_file()}
+
+
+def _fail_view_2(*args):
+    if args[3] == 2:
+        raise OSError("view 2 lost")
+    return feature_view(*args)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.05])  # 0.05: the views' tasks chained through the noise generator
+def test_learned_features_on_ray_are_byte_identical_to_serial(learned_capture, tmp_path, noise):
+    from lumimvs.executors.ray_executor import RayExecutor
+    from lumimvs.executors.serial import SerialExecutor
+    from lumimvs.features.transform import FeatureConfig, run
+
+    cap, model = learned_capture
+    cfg = FeatureConfig(model=str(model), measurement_noise=noise)
+    run(cfg, cap, tmp_path / "serial", progress=False, executor=SerialExecutor())
+    run(cfg, cap, tmp_path / "ray", progress=False, executor=RayExecutor())
+    want = _features(tmp_path / "serial")
+    assert "features/03.npy" in want and "features/pca.json" in want and "masks/03.png" in want
+    assert _features(tmp_path / "ray") == want and not (tmp_path / "ray" / "features" / "partial").exists()
+
+
+def test_learned_features_failed_view_on_ray_and_rerun_end_identical(learned_capture, tmp_path, monkeypatch):
+    import lumimvs.features.transform as transform
+    from lumimvs.executors.ray_executor import RayExecutor
+    from lumimvs.features.transform import FeatureConfig, run
+
+    cap, model = learned_capture
+    cfg = FeatureConfig(model=str(model))
+    run(cfg, cap, tmp_path / "serial", progress=False)
+    rec = tmp_path / "rec"
+    monkeypatch.setattr(transform, "feature_view", _fail_view_2)
+    with pytest.raises(OSError, match="view 2 lost"):
+        run(cfg, cap, rec, progress=False, executor=RayExecutor())
+    partial = rec / "features" / "partial"
+    assert sorted(p.name for p in partial.glob("*.npz")) == ["00.npz", "01.npz", "03.npz"]  # the others finished
+    kept = {p.name: p.stat().st_mtime_ns for p in partial.glob("*.npz")}
+    monkeypatch.undo()
+    calls = []  # the rerun (serial here, so that the views it runs can be counted) keeps the finished views
+    monkeypatch.setattr(transform, "feature_view", lambda *a: calls.append(a[3]) or feature_view(*a))
+    run(cfg, cap, rec, progress=False)
+    assert calls == [2] and len(kept) == 3
+    assert _features(rec) == _features(tmp_path / "serial")

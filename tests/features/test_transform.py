@@ -9,7 +9,7 @@ from lumimvs.capture.format import load_capture
 from lumimvs.capture.simulate import SimulateConfig
 from lumimvs.capture.simulate import run as simulate
 from lumimvs.errors import LumimvsError
-from lumimvs.features.transform import FeatureConfig, estimate_mask, otsu_threshold, run
+from lumimvs.features.transform import FeatureConfig, estimate_mask, feature_view, otsu_threshold, run
 from lumimvs.model import FeatureNet, NetworkConfig, load_model, save_model
 from lumimvs.rig import get_preset
 
@@ -127,3 +127,55 @@ def test_a_capture_or_features_of_other_model_weights_are_refused(model_capture,
     (cap / "capture.json").write_text(json.dumps(doc))
     with pytest.raises(LumimvsError, match="made from other inputs.*the model weights"):
         run(FeatureConfig(model=str(model), pca_components=4), cap, tmp_path / "rec", progress=False)
+
+
+def _feature_bytes(rec):
+    return {str(p.relative_to(rec)): p.read_bytes() for p in sorted(rec.rglob("*")) if p.is_file()}
+
+
+def _failing_view(fail, ran):
+    """``feature_view`` that raises for view ``fail`` and records the views it ran."""
+    def task(*args):
+        ran.append(args[3])
+        if args[3] == fail:
+            raise OSError("view lost")
+        return feature_view(*args)
+    return task
+
+
+def test_per_view_tasks_resume_after_a_failed_view_and_leave_no_scratch(model_capture, tmp_path, monkeypatch):
+    """Each view's network runs as a task writing ``features/partial/NN.npz``: a view that fails costs
+    only itself, a rerun keeps the others' files, and the end result is the one of a clean run."""
+    import lumimvs.features.transform as transform
+
+    root, cap_dir = model_capture
+    cfg = FeatureConfig(model=str(root / "model"), measurement_noise=0.05, seed=2)  # noise: views chained
+    clean = tmp_path / "clean"
+    run(cfg, cap_dir, clean, progress=False)
+    assert not (clean / "features" / "partial").exists()
+    rec, ran = tmp_path / "rec", []
+    monkeypatch.setattr(transform, "feature_view", _failing_view(2, ran))
+    with pytest.raises(OSError, match="view lost"):
+        run(cfg, cap_dir, rec, progress=False)
+    assert sorted(p.name for p in (rec / "features" / "partial").glob("*.npz")) == ["00.npz", "01.npz"]
+    assert not (rec / "features" / "config.json").exists() and not (rec / "features" / "00.npy").exists()
+    ran.clear()
+    monkeypatch.setattr(transform, "feature_view", _failing_view(None, ran))
+    run(cfg, cap_dir, rec, progress=False)
+    assert ran == [2]                                              # the finished views were not redone
+    assert _feature_bytes(rec) == _feature_bytes(clean)           # config.json included; partial/ gone
+
+
+def test_scratch_of_other_settings_is_not_reused(model_capture, tmp_path, monkeypatch):
+    import lumimvs.features.transform as transform
+
+    root, cap_dir = model_capture
+    a, b = (FeatureConfig(model=str(root / "model"), measurement_noise=0.05, seed=s) for s in (2, 3))
+    rec, ran = tmp_path / "rec", []
+    monkeypatch.setattr(transform, "feature_view", _failing_view(2, ran))
+    with pytest.raises(OSError, match="view lost"):
+        run(a, cap_dir, rec, progress=False)
+    monkeypatch.undo()
+    run(b, cap_dir, rec, progress=False)
+    run(b, cap_dir, tmp_path / "clean", progress=False)
+    assert _feature_bytes(rec) == _feature_bytes(tmp_path / "clean")

@@ -53,28 +53,57 @@ class Learned(FeatureMethod):
     mean_sigma = VIEW_INVARIANT_MEAN_SIGMA
     uses_model = True
     always_pca = True
+    per_view_tasks = True
+    """``lumimvs.features.transform.run`` runs the network of each view as a task of its own
+    (``view_task``) on the current executor; the PCA over all views is fitted afterwards."""
 
     def model_sha(self, capture, cfg):
         return photographed_model_sha(capture, cfg.model)
+
+    def check(self, capture, cfg) -> None:
+        """What ``view_features`` refuses before any view runs: no ``model`` set, ``--pca`` too large."""
+        from lumimvs.model.network import load_model
+
+        net = load_model(cfg.model, rig=capture.rig)
+        _check(capture, cfg, net)
+
+    def view_task(self, capture, cfg, v: int, mask: np.ndarray, rng: np.random.Generator):
+        """View ``v`` alone (a task: loads the model itself): ``(features (N, C * d), mask, saturated)``,
+        the same as ``view_features`` makes for the view when ``rng`` is in the same state."""
+        from lumimvs.model.network import load_model
+
+        device = resolve_device(cfg.device)
+        net = load_model(cfg.model, rig=capture.rig).to(device).eval()
+        return _view(net, device, capture, cfg, v, mask, rng)
 
     def view_features(self, capture, cfg, masks, saturated, rng, progress):
         from lumimvs.model.network import load_model
 
         device = resolve_device(cfg.device)
         net = load_model(cfg.model, rig=capture.rig).to(device).eval()
-        if not capture.has_set("model"):
-            raise LumimvsError(f"{capture.root}: no 'model' pattern set to rebuild measurements from")
-        dim = capture.image.channels * net.config.out_dim()
-        if cfg.pca_components > dim:
-            raise LumimvsError(f"--pca {cfg.pca_components}: the features have {dim} channels "
-                               f"({capture.image.channels} x {net.config.out_dim()}); keep at most {dim}")
+        _check(capture, cfg, net)
         out = []
         for v in tqdm(range(capture.num_views), desc=self.name, unit="view", disable=not progress):
-            meas = capture.measurements(v, "model")
-            masks[v], saturated[v] = capture.take_saturated(v, masks[v], cfg.mask_saturated)
-            meas = masked_gaussian(meas, masks[v], cfg.measurement_blur)[masks[v]]                                       # (N, C, m)
-            if cfg.measurement_noise > 0:
-                meas = meas * rng.normal(1.0, cfg.measurement_noise, size=meas.shape).astype(np.float32)
-            theta = capture.theta(v)
-            out.append(transform_measurements(net, meas, np.array([np.cos(theta), np.sin(theta)]), cfg.batch, device))
+            f, masks[v], saturated[v] = _view(net, device, capture, cfg, v, masks[v], rng)
+            out.append(f)
         return out
+
+
+def _check(capture, cfg, net) -> None:
+    if not capture.has_set("model"):
+        raise LumimvsError(f"{capture.root}: no 'model' pattern set to rebuild measurements from")
+    dim = capture.image.channels * net.config.out_dim()
+    if cfg.pca_components > dim:
+        raise LumimvsError(f"--pca {cfg.pca_components}: the features have {dim} channels "
+                           f"({capture.image.channels} x {net.config.out_dim()}); keep at most {dim}")
+
+
+def _view(net, device, capture, cfg, v: int, mask: np.ndarray, rng: np.random.Generator):
+    """The features of view ``v``'s object pixels, its mask after ``take_saturated`` and the saturated count."""
+    meas = capture.measurements(v, "model")
+    mask, saturated = capture.take_saturated(v, mask, cfg.mask_saturated)
+    meas = masked_gaussian(meas, mask, cfg.measurement_blur)[mask]                                       # (N, C, m)
+    if cfg.measurement_noise > 0:
+        meas = meas * rng.normal(1.0, cfg.measurement_noise, size=meas.shape).astype(np.float32)
+    theta = capture.theta(v)
+    return transform_measurements(net, meas, np.array([np.cos(theta), np.sin(theta)]), cfg.batch, device), mask, saturated
