@@ -13,6 +13,8 @@ smoke run or a candidate model does not replace the full table's record), and en
 ``{"tau": 1.0, "results": {SCENE: {METHOD: {"accuracy": a, "completeness": c, "fscore": f}}}}``.
 ``--quick``: 1/32 scale (128 x 94), 12 views, no shadows, window radius 3, 3 iterations, taus
 2.5 / 5 mm (a pixel is ~2.4 mm there).
+``--adapt [ROUNDS]``: a ``features+adapt`` row per scene (``lumimvs reconstruct --adapt``, on the
+features reconstruction).
 ``--renderer mitsuba [--spp N]``: the photos from Mitsuba 3 (``lumimvs simulate --renderer mitsuba``);
 the default scenes are then those it can render (glossy-blob and the ``mitsuba-*`` scenes), the
 cache is ``OUT/TAG-mitsuba-Nspp/``, the record ``quality-mitsuba.json`` (``--quick``: 1/8 scale,
@@ -31,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import RESULTS, machine  # noqa: E402
 
 from lumimvs.capture.scenes import scene_names  # noqa: E402
-from lumimvs.demo import DemoConfig, headline, run_scene, simulate_capture  # noqa: E402
+from lumimvs.demo import DemoConfig, headline, reconstruct_config, run_scene, simulate_capture  # noqa: E402
 from lumimvs.errors import LumimvsError  # noqa: E402
 from lumimvs.model.network import load_model, resolve_model_dir  # noqa: E402
 
@@ -51,6 +53,8 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=Path("runs/quality"))
     ap.add_argument("--renderer", choices=("lumimvs", "mitsuba"), default="lumimvs",
                     help="who renders the photos (mitsuba: an independent path tracer)")
+    ap.add_argument("--adapt", type=int, nargs="?", const=1, default=None, metavar="ROUNDS",
+                    help="also adapt the features to each capture (lumimvs reconstruct --adapt), ROUNDS rounds")
     ap.add_argument("--spp", type=int, default=None, help="Mitsuba samples per pixel (default 64, --quick 16)")
     args = ap.parse_args(argv)
     mitsuba = args.renderer == "mitsuba"
@@ -87,6 +91,8 @@ def main(argv=None):
         root = args.out / tag / scene
         cap = simulate_capture(cfg, root / "capture")
         results[scene] = run_scene(cfg, cap, root)
+        if args.adapt and "features" in results[scene]:
+            results[scene]["features+adapt"] = adapt_scene(cfg, cap, root / "features", args.adapt)
         for method, r in results[scene].items():
             rows.append((scene, method, r))
         print(_table(rows), flush=True)
@@ -113,6 +119,19 @@ def main(argv=None):
         "quick": args.quick, "seconds": time.perf_counter() - t0, "machine": machine(), "date": time.strftime("%Y-%m-%d"),
     }, indent=2) + "\n")
     print(json.dumps(line))
+
+
+def adapt_scene(cfg: DemoConfig, capture: Path, rec: Path, rounds: int) -> dict:
+    """``lumimvs reconstruct --adapt`` on the scene's features reconstruction, evaluated like the others."""
+    from lumimvs.adapt import AdaptConfig, adapt
+    from lumimvs.evaluate.against_gt import evaluate_reconstruction
+
+    res = adapt(capture, rec, reconstruct_config(cfg, "features"), AdaptConfig(rounds=rounds))
+    for line in res.warnings:
+        print(f"{rec}: {line}", file=sys.stderr)
+    m = evaluate_reconstruction(res.points, capture, list(cfg.taus), out_dir=res.points.parent, overwrite=True)
+    return {"accuracy": m["accuracy"], "completeness": m["completeness"], "fscore": m["fscore"],
+            "taus": list(cfg.taus), "n_points": m["n_points"], "points": str(res.points), "seconds": res.seconds}
 
 
 def _table(rows) -> str:

@@ -74,7 +74,8 @@ class DemoConfig:
             check_number("DemoConfig", "taus", t, POSITIVE)
 
 
-def _reconstruct_config(cfg: DemoConfig, method: str):
+def reconstruct_config(cfg: DemoConfig, method: str):
+    """The ``ReconstructConfig`` with which the demo (and ``benchmarks/quality.py``) runs ``method``."""
     from lumimvs.features.registry import get_method
     from lumimvs.features.transform import FeatureConfig
     from lumimvs.mvs.patchmatch import PatchMatchConfig
@@ -118,7 +119,7 @@ def run_scene(cfg: DemoConfig, capture_dir: Path, rec_root: Path, progress: bool
         get_method(method)  # an unknown name fails before any work
         rec = rec_root / (method + suffix)
         t0 = time.perf_counter()
-        ply = reconstruct(_reconstruct_config(cfg, method), capture_dir, rec, overwrite=overwrite, progress=progress)
+        ply = reconstruct(reconstruct_config(cfg, method), capture_dir, rec, overwrite=overwrite, progress=progress)
         seconds = time.perf_counter() - t0
         # the reconstruction was checked against its inputs above: its evaluation is redone with it
         m = evaluate_reconstruction(ply, capture_dir, list(cfg.taus), out_dir=rec, overwrite=True)
