@@ -104,15 +104,54 @@ def reconstruct(capture, out, method, model, device, pca_components, measurement
 @click.option("--overwrite", is_flag=True, help="Replace an earlier evaluation's metrics.json, errors.ply, errors.png.")
 @click.option("--json", "as_json", is_flag=True, help="End with one JSON line (first tau).")
 def evaluate(points, capture, taus, out, overwrite, as_json):
-    """Accuracy / completeness / F-score of a point cloud against a simulated capture's ground truth."""
+    """Accuracy / completeness / F-score of a point cloud, or of a mesh (a PLY with faces, OBJ, STL:
+    accuracy from area-weighted samples, and the Chamfer distance), against a simulated capture's
+    ground truth."""
     from lumimvs.evaluate.against_gt import evaluate_reconstruction
 
     taus = list(taus) or [1.0]
-    m = evaluate_reconstruction(points, capture, taus, out_dir=out or points.parent, overwrite=overwrite)
+    if is_mesh(points):
+        m = _evaluate_mesh(points, capture, taus, out or points.parent, overwrite)
+    else:
+        m = evaluate_reconstruction(points, capture, taus, out_dir=out or points.parent, overwrite=overwrite)
     for i, t in enumerate(taus):
         click.echo(f"tau {t:g} mm: accuracy {100 * m['accuracy'][i]:.1f} %  completeness {100 * m['completeness'][i]:.1f} %  "
                    f"F {100 * m['fscore'][i]:.1f} %  ({m['n_points']} points)")
+    if "chamfer" in m:
+        click.echo(f"Chamfer distance {m['chamfer']:.3f} mm")
     if as_json:
-        click.echo(json.dumps({"accuracy": m["accuracy"][0], "completeness": m["completeness"][0], "fscore": m["fscore"][0],
-                               "tau": taus[0], "n_points": m["n_points"], "taus": taus, "per_tau": {
-                                   "accuracy": m["accuracy"], "completeness": m["completeness"], "fscore": m["fscore"]}}))
+        line = {"accuracy": m["accuracy"][0], "completeness": m["completeness"][0], "fscore": m["fscore"][0],
+                "tau": taus[0], "n_points": m["n_points"], "taus": taus, "per_tau": {
+                    "accuracy": m["accuracy"], "completeness": m["completeness"], "fscore": m["fscore"]}}
+        if "chamfer" in m:
+            line["chamfer"] = m["chamfer"]
+        click.echo(json.dumps(line))
+
+
+def is_mesh(path: Path) -> bool:
+    """Whether ``path`` holds a surface rather than points: a PLY with a non-empty face element, or a
+    mesh format (OBJ, STL, OFF, GLB)."""
+    if path.suffix.lower() != ".ply":
+        return path.suffix.lower() in (".obj", ".stl", ".off", ".glb")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(65536).split(b"end_header", 1)[0]
+    except OSError:
+        return False  # the points reader names the problem
+    for line in head.splitlines():
+        words = line.split()
+        if len(words) == 3 and words[0] == b"element" and words[1] == b"face":
+            return words[2].isdigit() and int(words[2]) > 0
+    return False
+
+
+def _evaluate_mesh(mesh: Path, capture: Path, taus: list[float], out: Path, overwrite: bool) -> dict:
+    """``OUT/mesh_metrics.json`` of a mesh (``evaluate.mesh_metrics``), refused if it exists unless
+    ``overwrite``."""
+    from lumimvs.evaluate.mesh_metrics import evaluate_mesh_against_capture
+    from lumimvs.io.files import check_writable, write_json_atomic
+
+    dest = check_writable(Path(out) / "mesh_metrics.json", overwrite)
+    m = evaluate_mesh_against_capture(mesh, capture, taus)
+    write_json_atomic(dest, m)
+    return m

@@ -60,3 +60,29 @@ def test_mesh_command(small_rec, tmp_path, capsys):
     (r / "points.ply").unlink()
     assert main(["mesh", str(r), "--depth", "6", "--overwrite"]) == 2
     assert "points.ply: no such file" in capsys.readouterr().err
+
+
+def test_evaluate_takes_a_mesh(small_rec, tmp_path, capsys):
+    pytest.importorskip("pymeshlab")
+    import shutil
+
+    cap, rec = small_rec
+    r = tmp_path / "rec"
+    shutil.copytree(rec, r)
+    assert main(["mesh", str(r), "--depth", "6", "--evaluate", str(cap), "--tau", "2.5"]) == 0
+    by_mesh = json.loads((r / "mesh_metrics.json").read_text())
+    out = tmp_path / "ev"
+    capsys.readouterr()
+    assert main(["evaluate", str(r / "mesh.ply"), "--gt", str(cap), "--tau", "2.5", "--out", str(out), "--json"]) == 0
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    saved = json.loads((out / "mesh_metrics.json").read_text())
+    for key in ("accuracy", "completeness", "fscore", "chamfer"):
+        assert saved[key] == by_mesh[key], key      # the mesh's own metrics, not a point cloud's
+    assert line["chamfer"] == by_mesh["chamfer"] and line["n_points"] == by_mesh["n_points"]
+    assert not (out / "metrics.json").exists()
+    # the cloud next to it is still evaluated as points
+    assert main(["evaluate", str(r / "points.ply"), "--gt", str(cap), "--tau", "2.5", "--out", str(out)]) == 0
+    assert (out / "metrics.json").exists()
+    capsys.readouterr()
+    assert main(["evaluate", str(r / "mesh.ply"), "--gt", str(cap), "--tau", "2.5", "--out", str(out)]) == 2
+    assert "mesh_metrics.json: exists" in capsys.readouterr().err
