@@ -87,9 +87,6 @@ def check_taus(taus) -> tuple[bool, list[float]]:
     return scalar, tl
 
 
-_taus = check_taus  # the name evaluate/mesh_metrics.py imports for now
-
-
 def metrics_from_distances(d_rec: np.ndarray, d_gt: np.ndarray, taus: float | Sequence[float] = 1.0) -> dict:
     """The metrics of ``evaluate_points`` from the distances of ``point_distances``."""
     scalar, tl = check_taus(taus)
