@@ -2,7 +2,7 @@
 
 One uninterrupted two-rank run is the reference: a two-rank run stopped inside the joint phase
 and resumed ends with its weights and log; a resume with another world size is refused; the
-ranks' gradients are averaged (weights of an in-process simulation); Ctrl-C stops every rank at
+ranks' gradients are averaged (weights of a one-process simulation, ``ddp_reference.py``); Ctrl-C stops every rank at
 one step; and two ranks with k pairs each (effective batch 2k, twice the learning rate) reach a
 held-out L_main no worse than one rank with k after the same number of samples, within the
 measured seed spread (docs/results.md, "Data-parallel training"). About 160 s: marked slow.
@@ -14,6 +14,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,6 +36,7 @@ COMMON = ["--rig", "lightstage-lite", "--lr", "2e-3", "--threads", "1", "--devic
 #: over seeds 0-3 at this budget is +1.2 +- 4.2 (std; seed 0, this test's: -4.8), each loss with a
 #: stderr of ~0.4 over 100 batches (docs/results.md, "Data-parallel training").
 MARGIN = 4.2
+REFERENCE = Path(__file__).with_name("ddp_reference.py")
 
 
 def torchrun(*args: str, ranks: int = 2) -> subprocess.CompletedProcess:
@@ -100,46 +102,29 @@ def test_two_ranks_of_k_learn_as_well_as_one_rank_of_k_per_sample(two_ranks, tmp
     assert two["l_main"] <= one["l_main"] + MARGIN, (two, one)
 
 
-def _simulated_ranks(task, steps: int, ranks: tuple[int, ...]) -> dict[str, torch.Tensor]:
-    """The weights after ``steps`` joint steps of one process that averages the losses of ``ranks``'
-    batches (each from its own seeded stream and noise generator) before each backward pass."""
-    from lumimvs.train.engine import initial_state
-    from lumimvs.train.loop import make_optimizer, phase_loss, phase_params
-
-    states = [initial_state(task, None, None, r) for r in ranks]
-    net = states[0][0].train()
-    draws = [(task.sampler(rng), gen) for _, rng, gen, *_ in states]
-    opt = make_optimizer(phase_params(net, "joint"), task.config.lr)
-    for _ in range(steps):
-        losses = []
-        for draw, gen in draws:
-            net.set_generator(gen)
-            x, v = draw()
-            losses.append(phase_loss(net, "joint", torch.from_numpy(x), torch.from_numpy(v), task.config)[0])
-        opt.zero_grad(set_to_none=True)
-        (sum(losses) / len(losses)).backward()
-        opt.step()
-    return net.state_dict()
+def simulated_ranks(tmp_path, steps: int, *ranks: int) -> dict[str, torch.Tensor]:
+    """The weights of ``tests/train/ddp_reference.py`` (a fresh process: see its docstring)."""
+    out = tmp_path / f"sim-{'-'.join(map(str, ranks))}.pt"
+    r = subprocess.run([sys.executable, str(REFERENCE), str(out), str(steps), *map(str, ranks)], capture_output=True,
+                       text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert r.returncode == 0, r.stderr[-4000:]
+    return torch.load(out, weights_only=True)
 
 
 @slow
 def test_gradients_are_averaged_over_the_ranks(tmp_path):
-    from lumimvs.train.tasks.lightstage import LightstageTask
-
+    simulated_ranks(tmp_path, 1, 0)  # fills numba's cache, so that the ranks and the simulations below all read it
     out = tmp_path / "run"
     torchrun("--out", str(out), "--steps-sensitive", "0", "--steps-insensitive", "0", "--steps-joint", "2",
              "--eval-batches", "2")
-    torch.set_num_threads(1)  # the ranks' thread count: the same float reductions
-    task = LightstageTask(TrainConfig(rig="lightstage-lite", lr=2e-3, steps_sensitive=0, steps_insensitive=0,
-                                      steps_joint=2, device="cpu"))
     ddp = weights(out)
 
     def share_off(ref):  # Adam moves each weight by about +-lr per step: a wrong gradient flips many signs
         n_off = sum(int(((ddp[k] - ref[k]).abs() > 1e-5).sum()) for k in ddp)
         return n_off / sum(v.numel() for v in ddp.values())
 
-    assert share_off(_simulated_ranks(task, 2, (0, 1))) < 1e-3
-    assert share_off(_simulated_ranks(task, 2, (0,))) > 0.1  # rank 0's gradient alone is another run
+    assert share_off(simulated_ranks(tmp_path, 2, 0, 1)) < 1e-3
+    assert share_off(simulated_ranks(tmp_path, 2, 0)) > 0.1  # rank 0's gradient alone is another run
 
 
 @slow
