@@ -46,22 +46,21 @@ def noisy_copy(src: Path, out: Path, sigma: float, seed: int) -> Path:
     rng = np.random.default_rng(seed)
     vmax = cap.image.max_value
     for v in range(cap.num_views):
+        mask = cap.mask_path(v)
         for p in sorted(cap.view_dir(v).iterdir()):
             dst = tmp / p.relative_to(src)
             if p.suffix not in (".png", ".tif", ".tiff"):
                 continue
-            raw = read_image(p)
-            mask = cap.mask_path(v)
             if mask is not None and p.name == mask.name:
                 shutil.copy2(p, dst)
                 continue
+            raw = read_image(p)
             x = raw.astype(np.float64) * rng.normal(1.0, sigma, raw.shape)
             if raw.dtype.kind in "ui":
-                x = np.clip(np.rint(x), 0, vmax).astype(raw.dtype)
+                x = np.clip(np.rint(x), 0, vmax)
             write_image(dst, x.astype(raw.dtype))
-    for extra in ("gt",):
-        if (src / extra).exists() and not (tmp / extra).exists():
-            shutil.copytree(src / extra, tmp / extra)
+    if (src / "gt").exists():  # the ground truth whole, images included: only the photos get noise
+        shutil.copytree(src / "gt", tmp / "gt", dirs_exist_ok=True)
     tmp.rename(out)
     return out
 
