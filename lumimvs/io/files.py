@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import json
 import os
+import re
+import socket
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -35,7 +38,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.{_owner()}.", suffix=f".tmp{path.suffix}", dir=path.parent)
     except OSError as e:  # a place the checks before could not foresee (a read-only or virtual file system)
         raise LumimvsError(f"{path}: cannot be written ({e.strerror or e})") from None
     os.close(fd)
@@ -47,6 +50,33 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+    _remove_orphans(path)
+
+
+def _owner() -> str:
+    """``host-pid`` of this process, so that a later write can tell a killed writer's temporary file."""
+    return f"{re.sub(r'[^A-Za-z0-9_]', '_', socket.gethostname())}-{os.getpid()}"
+
+
+def _remove_orphans(path: Path) -> None:
+    """Delete temporary files for ``path`` left by writers on this host that were killed (SIGKILL
+    skips the cleanup above); a live writer's file, or another host's on a shared folder, stays."""
+    host = _owner().rsplit("-", 1)[0]
+    pattern = re.compile(re.escape(f".{path.stem}.{host}-") + r"(\d+)\.[^.]+" + re.escape(f".tmp{path.suffix}"))
+    for other in path.parent.glob(f".{glob.escape(path.stem)}.*.tmp{glob.escape(path.suffix)}"):
+        m = pattern.fullmatch(other.name)
+        if m and not _alive(int(m.group(1))):
+            other.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
 
 
 def _umask() -> int:
