@@ -39,6 +39,8 @@ SCALE = finite(0, 1, min_open=True)
 POSITIVE = finite(0, min_open=True)
 #: A finite number >= 0.
 NON_NEGATIVE = finite(0)
+#: A share of something, in [0, 1].
+SHARE = finite(0, 1)
 #: Turntable views: at least two for any stereo; more than one per degree is no turntable this tool was made for.
 MAX_VIEWS = 360
 VIEWS = click.IntRange(2, MAX_VIEWS)

@@ -1,4 +1,10 @@
-"""``lumimvs train``, ``lumimvs evaluate-model`` and ``lumimvs patterns``."""
+"""``lumimvs train``, ``lumimvs evaluate-model`` and ``lumimvs patterns``.
+
+The options of ``train`` are generated from ``TrainConfig`` (and from the fields of
+``NetworkConfig`` and ``SensorNoiseConfig`` it takes), those of ``evaluate-model``'s sampler from
+``SamplingConfig`` (``lumimvs.cli_config``): a field added with a docstring is an option. The
+tables below only give bounds and the names older than the generator.
+"""
 
 from __future__ import annotations
 
@@ -7,8 +13,79 @@ from pathlib import Path
 
 import click
 
-from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE, finite
+from lumimvs.cli_config import ConfigOptions, Preset, preset_option, with_values
+from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE, SHARE, finite
 from lumimvs.errors import LumimvsError
+from lumimvs.model.network_config import BRANCHES, NetworkConfig
+from lumimvs.model.sensor_noise import OUTLIER_KINDS, SensorNoiseConfig
+from lumimvs.render.sampling import SamplingConfig
+from lumimvs.train.config import TrainConfig
+
+#: Bounds and names of the sampler's fields, shared by ``train`` (``TrainConfig``) and ``evaluate-model``
+#: (``SamplingConfig``).
+SAMPLER_OPTIONS = {
+    "occlusion": {"type": SHARE},
+    "metal_share": {"type": SHARE},
+    "max_pair_angle": {"type": finite(0, 180, min_open=True), "metavar": "DEG"},
+    "cluster_size": {"type": click.IntRange(min=1)},
+    "cluster_radius": {"type": POSITIVE, "metavar": "MM"},
+    "led_gain_sigma": {"type": NON_NEGATIVE, "metavar": "SIGMA", "aliases": ["--led-gain"]},
+    "view_gain_sigma": {"type": NON_NEGATIVE, "metavar": "SIGMA", "aliases": ["--view-gain"]},
+    "interreflection": {"type": SHARE},
+    "interreflection_strength": {"type": NON_NEGATIVE},
+}
+#: The sampler's domain-randomisation fields (printed by ``evaluate-model`` only when given).
+RANDOMISATION = ("led_gain_sigma", "view_gain_sigma", "interreflection", "interreflection_strength")
+#: Bounds of ``TrainConfig``'s fields: those of ``TrainConfig.validate``.
+TRAIN_OPTIONS = {
+    **SAMPLER_OPTIONS,
+    "rig": {"metavar": "PRESET|RIG.json", "show_default": False},  # a new run names its rig
+    **{f: {"type": click.IntRange(min=0)} for f in ("steps_sensitive", "steps_insensitive", "steps_joint", "seed")},
+    **{f: {"type": click.IntRange(min=2)} for f in ("k", "eval_batches")},
+    **{f: {"type": click.IntRange(min=1)} for f in ("checkpoint_every", "log_every", "threads")},
+    "lr": {"type": POSITIVE},
+    "lam": {"type": NON_NEGATIVE},
+    "reg_kind": {"type": click.Choice(["fro", "l1", "rows"])},
+    "noise_sigma": {"type": finite(0, 1, max_open=True)},
+    "init": {"metavar": "MODEL"},
+}
+#: ``TrainConfig`` fields set by other options: ``network`` by ``NETWORK``'s, ``sensor_noise`` by ``--noise``.
+TRAIN_EXCLUDE = ("network", "sensor_noise")
+#: Bounds and the older names of the physical-noise fields.
+NOISE_OPTIONS = {
+    "full_well": {"type": POSITIVE, "metavar": "E"},
+    "read_noise": {"type": NON_NEGATIVE, "metavar": "E"},
+    "headroom": {"type": finite(1)},
+    "relative_sigma": {"type": NON_NEGATIVE, "metavar": "SIGMA", "aliases": ["--relative-noise"]},
+    "gain_sigma": {"type": NON_NEGATIVE, "metavar": "SIGMA", "aliases": ["--gain-noise"]},
+    "outlier_share": {"type": SHARE},
+    "outlier_kind": {"type": click.Choice(list(OUTLIER_KINDS))},
+    "outlier_scale": {"type": NON_NEGATIVE},
+    "outlier_dof": {"type": click.IntRange(min=3)},
+}
+
+TRAIN = ConfigOptions(TrainConfig, exclude=TRAIN_EXCLUDE, overrides=TRAIN_OPTIONS)
+NETWORK = ConfigOptions(NetworkConfig, prefix="network_", only=("m_sensitive", "m_insensitive", "branch"),
+                        overrides={"m_sensitive": {"type": click.IntRange(min=0)},
+                                   "m_insensitive": {"type": click.IntRange(min=0)},
+                                   "branch": {"type": click.Choice(list(BRANCHES))}})
+NOISE = ConfigOptions(SensorNoiseConfig, prefix="noise_", overrides=NOISE_OPTIONS,
+                      help_prefix="Physical noise (--noise physical): ")
+SAMPLER = ConfigOptions(SamplingConfig, only=tuple(SAMPLER_OPTIONS), overrides=SAMPLER_OPTIONS)
+
+#: ``lumimvs train --preset NAME``: the training recipes of the README and docs/results.md.
+TRAIN_PRESETS = {
+    "paper": Preset("the paper's training on its rig, 100K + 100K + 300K steps at k = 25, lr 1e-4, lambda 3",
+                    {"rig": "lightstage-paper", "steps_sensitive": 100_000, "steps_insensitive": 100_000,
+                     "steps_joint": 300_000, "k": 25, "lr": 1e-4, "lam": 3.0}),
+    "quick": Preset("a short smoke run on the small rig lightstage-lite, 100 + 100 + 300 steps, 20 held-out batches",
+                    {"rig": "lightstage-lite", "steps_sensitive": 100, "steps_insensitive": 100, "steps_joint": 300,
+                     "eval_batches": 20, "checkpoint_every": 100, "log_every": 50}),
+    "finetune-metal": Preset("the brushed-metal fine-tune of docs/results.md: from the shipped model, a quarter "
+                             "of the points brushed metals, 400K joint steps",
+                             {"rig": "lightstage-paper", "init": "default", "metal_share": 0.25,
+                              "steps_sensitive": 0, "steps_insensitive": 0, "steps_joint": 400_000}),
+}
 
 
 def _rig_for_model(model_dir: Path, card: dict, rig_spec: str | None):
@@ -40,51 +117,24 @@ def _load(model_dir: Path, rig_spec: str | None):
     return load_model(model_dir, rig=rig), rig
 
 
-_NOISE_FIELDS = (("full_well", "--full-well"), ("read_noise", "--read-noise"), ("headroom", "--headroom"),
-                 ("relative_sigma", "--relative-noise"), ("gain_sigma", "--gain-noise"),
-                 ("outlier_share", "--outlier-share"), ("outlier_kind", "--outlier-kind"),
-                 ("outlier_scale", "--outlier-scale"))
-
-
 def _noise_options(f):
-    """The physical-noise options shared by ``train`` and ``evaluate-model``."""
-    opts = [
-        click.option("--noise", "noise_kind", type=click.Choice(["multiplicative", "physical"]), default=None,
-                     help="Measurement noise: 'multiplicative' (train: N(1, 1 %) on the measurements, the paper's; "
-                          "evaluate-model: none) or 'physical' (noisy pos/neg photos rebuilt; lumimvs.model.sensor_noise)."),
-        click.option("--full-well", type=finite(0, min_open=True), default=None, metavar="E",
-                     help="Physical noise: electrons at full scale (shot noise; default 20000)."),
-        click.option("--read-noise", type=finite(0), default=None, metavar="E",
-                     help="Physical noise: read noise, electrons (default 3)."),
-        click.option("--headroom", type=finite(1), default=None,
-                     help="Physical noise: a photo's full scale is this times its brightest value in the batch (default 1.25)."),
-        click.option("--relative-noise", type=finite(0), default=None, metavar="SIGMA",
-                     help="Physical noise: per-pixel noise proportional to the value, e.g. 0.1 for a path tracer's (default 0)."),
-        click.option("--gain-noise", type=finite(0), default=None, metavar="SIGMA",
-                     help="Physical noise: per-photo gain error N(1, SIGMA) (default 0)."),
-        click.option("--outlier-share", type=finite(0, 1), default=None,
-                     help="Physical noise: share of outlier pixels (default 0)."),
-        click.option("--outlier-kind", type=click.Choice(["student_t", "salt"]), default=None,
-                     help="Physical noise: Student-t outliers (default) or salt (the pixel reads full scale)."),
-        click.option("--outlier-scale", type=finite(0), default=None,
-                     help="Physical noise: scale of the Student-t outliers, of full scale (default 0.05)."),
-    ]
-    for opt in reversed(opts):
-        f = opt(f)
-    return f
+    """``--noise`` and the physical-noise options (``SensorNoiseConfig``'s), shared by ``train`` and
+    ``evaluate-model``."""
+    f = NOISE(f)
+    return click.option("--noise", "noise_kind", type=click.Choice(["multiplicative", "physical"]), default=None,
+                        help="Measurement noise: 'multiplicative' (train: N(1, 1 %) on the measurements, the paper's; "
+                             "evaluate-model: none) or 'physical' (noisy pos/neg photos rebuilt; "
+                             "lumimvs.model.sensor_noise).")(f)
 
 
-def _sensor_noise(noise_kind, base, values):
+def _sensor_noise(noise_kind, base, given):
     """The ``SensorNoiseConfig`` the options ask for (``None``: multiplicative), starting from ``base``
-    (a run's saved one, or ``None``); a physical-noise option without physical noise is a usage error."""
-    from lumimvs.model.sensor_noise import SensorNoiseConfig
-
-    given = {fld: values[fld] for fld, _ in _NOISE_FIELDS if values.get(fld) is not None}
+    (a run's saved one, or ``None``) with ``given`` (``{field: value}``) on top; a physical-noise
+    option without physical noise is a usage error."""
     physical = noise_kind == "physical" or (noise_kind is None and base is not None)
     if not physical:
         if given:
-            flag = dict(_NOISE_FIELDS)[sorted(given)[0]]
-            raise click.UsageError(f"{flag} needs --noise physical")
+            raise click.UsageError(f"{NOISE.flag(sorted(given)[0])} needs --noise physical")
         return None
     d = {**(base.to_dict() if base is not None else {}), **given}
     try:
@@ -93,66 +143,59 @@ def _sensor_noise(noise_kind, base, values):
         raise click.UsageError(str(e)) from None
 
 
-def _randomisation_options(f):
-    """The domain-randomisation options of the sampler shared by ``train`` and ``evaluate-model``."""
-    opts = [
-        click.option("--led-gain", "led_gain_sigma", type=finite(0), default=None, metavar="SIGMA",
-                     help="LED calibration error: per-LED factors N(1, SIGMA) per batch (default 0, the paper's generator)."),
-        click.option("--view-gain", "view_gain_sigma", type=finite(0), default=None, metavar="SIGMA",
-                     help="Camera gain error per view, N(1, SIGMA) (default 0)."),
-        click.option("--interreflection", type=finite(0, 1), default=None,
-                     help="Share of points given a smooth interreflection term (default 0)."),
-        click.option("--interreflection-strength", type=finite(0), default=None,
-                     help="Largest strength of that term, relative to the lumitexel's mean (default 0.3)."),
-    ]
-    for opt in reversed(opts):
-        f = opt(f)
-    return f
+def train_config(out: Path, *, resume: bool = False, preset: str | None = None, steps: int | None = None,
+                 fields: dict | None = None, network: dict | None = None, noise_kind: str | None = None,
+                 noise: dict | None = None) -> TrainConfig:
+    """The ``TrainConfig`` of ``lumimvs train``: the run's saved one (``resume``) or the defaults, then
+    the preset's values, then the options (``fields``: ``TrainConfig``'s, ``network``: ``NetworkConfig``'s,
+    ``noise``: ``SensorNoiseConfig``'s, each ``{field: value}`` of those given)."""
+    from lumimvs.train.trainer import read_run_config
+
+    fields, network = dict(fields or {}), dict(network or {})
+    preset_values = TRAIN_PRESETS[preset].values if preset else {}
+    base = read_run_config(out) if resume else TrainConfig()
+    if not resume and "rig" not in fields and "rig" not in preset_values:
+        raise click.UsageError("--rig is required for a new run")
+    if preset_values:
+        base = TrainConfig.from_dict(with_values(base.to_dict(), preset_values))
+    d = base.to_dict()
+    net = {**(d["network"] or {}), **network}
+    branch = network.get("branch")
+    if not resume and branch in ("sensitive", "insensitive"):
+        net.setdefault("m_insensitive" if branch == "sensitive" else "m_sensitive", 0)
+    d["network"] = net or None
+    if "init" in fields:  # before the split: a fine-tune's --steps all go to the joint phase
+        d["init"] = fields["init"]
+    if steps is not None:
+        d.update(_split(steps, net.get("branch", "both"), d.get("init")))
+    d.update(fields)
+    sensor = _sensor_noise(noise_kind, base.sensor_noise, dict(noise or {}))
+    d["sensor_noise"] = None if sensor is None else sensor.to_dict()
+    return TrainConfig.from_dict(d)
+
+
+def _split(steps: int, branch: str, init) -> dict[str, int]:
+    """``--steps N`` per phase: 1:1:3 (``PHASE_SHARES``) from scratch, all joint for a fine-tune or one branch."""
+    from lumimvs.train.config import split_steps
+
+    if init is not None:
+        return {"steps_sensitive": 0, "steps_insensitive": 0, "steps_joint": steps}
+    return split_steps(steps, branch)
 
 
 def register(cli: click.Group) -> None:
     """Add the training-stage commands to the ``lumimvs`` group."""
 
     @cli.command("train")
-    @click.option("--rig", "rig_spec", metavar="PRESET|RIG.json", default=None,
-                  help="Rig to train for (required for a new run; taken from the run with --resume).")
     @click.option("--out", type=OUT_DIR, required=True, help="Run folder.")
+    @preset_option(TRAIN_PRESETS, "training recipe")
     @click.option("--steps", type=click.IntRange(min=1), default=None,
                   help="Total steps, split 1:1:3 over the phases like the paper's 100K+100K+300K "
-                       "(a single-branch model: all joint). Default: the paper's 500K.")
-    @click.option("--steps-sensitive", type=click.IntRange(min=0), default=None, help="Steps of phase 1 (overrides --steps).")
-    @click.option("--steps-insensitive", type=click.IntRange(min=0), default=None, help="Steps of phase 2 (overrides --steps).")
-    @click.option("--steps-joint", type=click.IntRange(min=0), default=None, help="Steps of phase 3 (overrides --steps).")
-    @click.option("--k", type=click.IntRange(min=2), default=None, help="Point pairs per batch (default 25).")
-    @click.option("--lr", type=POSITIVE, default=None, help="Adam learning rate (default 1e-4).")
-    @click.option("--lam", type=NON_NEGATIVE, default=None, help="Weight of the combine-layer regulariser (default 3).")
-    @click.option("--m-sensitive", type=click.IntRange(min=0), default=None, help="Measurements of the sensitive branch (default 3).")
-    @click.option("--m-insensitive", type=click.IntRange(min=0), default=None, help="Measurements of the insensitive branch (default 5).")
-    @click.option("--branch", type=click.Choice(["both", "sensitive", "insensitive"]), default=None,
-                  help="Train a single-branch model (Table-1 ablation); default both.")
-    @click.option("--occlusion", type=finite(0, 1), default=None,
-                  help="Share of training points self-shadowed by a random occluder (default 0, the paper's generator).")
-    @click.option("--metal-share", type=finite(0, 1), default=None,
-                  help="Share of training points given a dark, shiny, anisotropic (brushed-metal) material (default 0, the paper's generator).")
-    @click.option("--max-pair-angle", type=finite(0, 180, min_open=True), default=None, metavar="DEG",
-                  help="Largest turntable angle between the two views of a training pair (default: any, the paper's generator).")
-    @click.option("--cluster-size", type=click.IntRange(min=1), default=None,
-                  help="Training points per cluster of neighbours (same material and views; default 1, the paper's generator).")
-    @click.option("--cluster-radius", type=finite(0, min_open=True), default=None, metavar="MM",
-                  help="Largest distance of a cluster's neighbours from its anchor (default 3 mm).")
+                       "(a single-branch model or a fine-tune, --init: all joint); --steps-sensitive, "
+                       "--steps-insensitive and --steps-joint override its split. Default: the paper's 500K.")
+    @TRAIN
+    @NETWORK
     @_noise_options
-    @_randomisation_options
-    @click.option("--init", "init_model", metavar="MODEL", default=None,
-                  help="Fine-tune: start from this model folder (or 'default'); --steps then all go to the joint phase.")
-    @click.option("--freeze-patterns", is_flag=True, default=None,
-                  help="Keep the pattern layers fixed (train only the networks after them), so captures "
-                       "photographed with --init's patterns stay valid for the new model.")
-    @click.option("--seed", type=click.IntRange(min=0), default=None, help="Seed (default 0).")
-    @click.option("--device", default=None, help="auto (default), cpu or cuda[:N].")
-    @click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads (default: PyTorch's).")
-    @click.option("--checkpoint-every", type=click.IntRange(min=1), default=None, help="Steps between checkpoints (default 1000).")
-    @click.option("--log-every", type=click.IntRange(min=1), default=None, help="Steps between log records (default 100).")
-    @click.option("--eval-batches", type=click.IntRange(min=2), default=None, help="Held-out batches for the final model's card (default 200).")
     @click.option("--resume", is_flag=True, help="Continue the run in --out exactly where its checkpoint stopped.")
     @click.option("--overwrite", is_flag=True, help="Delete the run in --out and start over.")
     @click.option("--stop-at", type=click.IntRange(min=0), default=None, metavar="STEP",
@@ -163,60 +206,22 @@ def register(cli: click.Group) -> None:
                        "gradients are averaged (effective batch: ranks x k), rank 0 writes the run; "
                        "a resume needs the same number of ranks.")
     @click.option("--quiet", is_flag=True, help="No progress bar.")
-    def train(rig_spec, out, steps, steps_sensitive, steps_insensitive, steps_joint, k, lr, lam, m_sensitive,
-              m_insensitive, branch, occlusion, metal_share, max_pair_angle, cluster_size, cluster_radius, noise_kind,
-              full_well, read_noise, headroom, relative_noise, gain_noise, outlier_share, outlier_kind, outlier_scale,
-              led_gain_sigma, view_gain_sigma, interreflection, interreflection_strength, init_model, freeze_patterns, seed, device, threads, checkpoint_every, log_every, eval_batches, resume, overwrite,
-              stop_at, ddp, quiet):
+    def train(out, preset, steps, noise_kind, resume, overwrite, stop_at, ddp, quiet, **params):
         """Train the photometric feature transform for a rig (pre-train each branch, then jointly).
 
+        A new run needs --rig (or a --preset that names one); --resume takes everything from the run.
         Writes RUN/config.json, RUN/log.jsonl, RUN/checkpoints/last.pt and, at the end, the model
         RUN/model (with its held-out L_main). Ctrl-C stops after the current step and saves a
         checkpoint; continue with --resume. Data-parallel: torchrun --nproc-per-node N -m lumimvs.train
         (the same options; --ddp implied).
         """
         from lumimvs.train.distributed import SINGLE, init_from_env
-        from lumimvs.train.trainer import TrainConfig, read_run_config, run, split_steps
+        from lumimvs.train.trainer import run
 
         if resume and overwrite:
             raise click.UsageError("give either --resume or --overwrite, not both")
-        if resume:
-            base = read_run_config(out)
-        else:
-            if rig_spec is None:
-                raise click.UsageError("--rig is required for a new run")
-            base = TrainConfig(rig=rig_spec)
-        d = base.to_dict()
-        net = dict(d["network"] or {})
-        for key, val in (("m_sensitive", m_sensitive), ("m_insensitive", m_insensitive), ("branch", branch)):
-            if val is not None:
-                net[key] = val
-        if not resume and branch in ("sensitive", "insensitive"):
-            net.setdefault("m_insensitive" if branch == "sensitive" else "m_sensitive", 0)
-        d["network"] = net or None
-        if init_model is not None:
-            d["init"] = init_model
-        if steps is not None:
-            d.update(split_steps(steps, net.get("branch", "both")) if d.get("init") is None
-                     else {"steps_sensitive": 0, "steps_insensitive": 0, "steps_joint": steps})
-        for key, val in (("steps_sensitive", steps_sensitive), ("steps_insensitive", steps_insensitive),
-                         ("steps_joint", steps_joint), ("k", k), ("lr", lr), ("lam", lam), ("occlusion", occlusion),
-                         ("metal_share", metal_share), ("max_pair_angle", max_pair_angle),
-                         ("cluster_size", cluster_size), ("cluster_radius", cluster_radius),
-                         ("led_gain_sigma", led_gain_sigma), ("view_gain_sigma", view_gain_sigma),
-                         ("interreflection", interreflection), ("interreflection_strength", interreflection_strength),
-                         ("freeze_patterns", freeze_patterns), ("seed", seed),
-                         ("device", device), ("threads", threads), ("checkpoint_every", checkpoint_every),
-                         ("log_every", log_every), ("eval_batches", eval_batches)):
-            if val is not None:
-                d[key] = val
-        if rig_spec is not None:
-            d["rig"] = rig_spec
-        noise = _sensor_noise(noise_kind, base.sensor_noise, dict(
-            full_well=full_well, read_noise=read_noise, headroom=headroom, relative_sigma=relative_noise,
-            gain_sigma=gain_noise, outlier_share=outlier_share, outlier_kind=outlier_kind, outlier_scale=outlier_scale))
-        d["sensor_noise"] = None if noise is None else noise.to_dict()
-        cfg = TrainConfig.from_dict(d)
+        cfg = train_config(out, resume=resume, preset=preset, steps=steps, fields=TRAIN.take(params),
+                           network=NETWORK.take(params), noise_kind=noise_kind, noise=NOISE.take(params))
         dist = init_from_env(cfg.device) if ddp else SINGLE
         try:
             run_dir = run(cfg, out, resume=resume, overwrite=overwrite, progress=not quiet, stop_at=stop_at, dist=dist)
@@ -244,54 +249,38 @@ def register(cli: click.Group) -> None:
     @click.option("--branch", type=click.Choice(["sensitive", "insensitive", "both"]), default=None,
                   help="Score one branch's code (default: the model's output).")
     @click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N].")
-    @click.option("--occlusion", type=finite(0, 1), default=0.0, show_default=True,
-                  help="Share of held-out points self-shadowed by a random occluder (0: the paper's measure).")
-    @click.option("--metal-share", type=finite(0, 1), default=0.0, show_default=True,
-                  help="Share of held-out points with a brushed-metal material (0: the paper's measure).")
-    @click.option("--max-pair-angle", type=finite(0, 180, min_open=True), default=None, metavar="DEG",
-                  help="Largest turntable angle between the two views of a held-out pair (default: any, the paper's measure).")
-    @click.option("--cluster-size", type=click.IntRange(min=1), default=1, show_default=True,
-                  help="Held-out points per cluster of neighbours (1: the paper's measure; 25 / c clusters per batch).")
-    @click.option("--cluster-radius", type=finite(0, min_open=True), default=3.0, show_default=True, metavar="MM",
-                  help="Largest distance of a cluster's neighbours from its anchor.")
+    @SAMPLER
     @_noise_options
-    @_randomisation_options
     @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON (the last line).")
-    def evaluate_model_cmd(model_dir, rig_spec, batches, k, branch, device, occlusion, metal_share, max_pair_angle,
-                           cluster_size, cluster_radius, noise_kind, full_well, read_noise, headroom, relative_noise,
-                           gain_noise, outlier_share, outlier_kind, outlier_scale, led_gain_sigma, view_gain_sigma,
-                           interreflection, interreflection_strength, as_json):
-        """Held-out L_main of a model (the paper's Table 1; uninformative features: about 80.5 at k = 25)."""
-        from lumimvs.render.sampling import SamplingConfig
+    def evaluate_model_cmd(model_dir, rig_spec, batches, k, branch, device, noise_kind, as_json, **params):
+        """Held-out L_main of a model (the paper's Table 1; uninformative features: about 80.5 at k = 25).
+
+        The sampler's options default to the paper's measure (no occluder, no metals, any pair, single points)."""
         from lumimvs.train.evaluate import evaluate_model
         from lumimvs.train.trainer import resolve_device
 
-        noise = _sensor_noise(noise_kind, None, dict(
-            full_well=full_well, read_noise=read_noise, headroom=headroom, relative_sigma=relative_noise,
-            gain_sigma=gain_noise, outlier_share=outlier_share, outlier_kind=outlier_kind, outlier_scale=outlier_scale))
-        randomisation = {key: val for key, val in (
-            ("led_gain_sigma", led_gain_sigma), ("view_gain_sigma", view_gain_sigma), ("interreflection", interreflection),
-            ("interreflection_strength", interreflection_strength)) if val is not None}
+        given = SAMPLER.take(params)
+        noise = _sensor_noise(noise_kind, None, NOISE.take(params))
+        sampling = SamplingConfig(**given)
+        randomisation = {key: given[key] for key in RANDOMISATION if key in given}
         net, rig = _load(model_dir, rig_spec)
         dev = resolve_device(device)
         try:
             res = evaluate_model(net.to(dev), rig, n_batches=batches, k=k, branch=branch, device=dev,
-                                 sampling=SamplingConfig(occlusion=occlusion, metal_share=metal_share,
-                                                         max_pair_angle=max_pair_angle, cluster_size=cluster_size,
-                                                         cluster_radius=cluster_radius, **randomisation),
-                                 sensor_noise=noise)
+                                 sampling=sampling, sensor_noise=noise)
         except ValueError as e:
             raise LumimvsError(f"{model_dir}: {e}") from None
+        s = sampling
         res["model"] = str(model_dir)
-        res.update(occlusion=occlusion, metal_share=metal_share, max_pair_angle=max_pair_angle,
-                   cluster_size=cluster_size, cluster_radius=cluster_radius, **randomisation)
+        res.update(occlusion=s.occlusion, metal_share=s.metal_share, max_pair_angle=s.max_pair_angle,
+                   cluster_size=s.cluster_size, cluster_radius=s.cluster_radius, **randomisation)
         if as_json:
             click.echo(json.dumps(res))
         else:
             click.echo(f"L_main = {res['l_main']:.2f} +- {res['stderr']:.2f} (k = {k}, {batches} batches, "
-                       f"branch {res['branch']}, rig {rig.name}, occlusion {occlusion:g}, metal share {metal_share:g}"
-                       + (f", pairs within {max_pair_angle:g} deg" if max_pair_angle is not None else "")
-                       + (f", clusters of {cluster_size} within {cluster_radius:g} mm" if cluster_size > 1 else "")
+                       f"branch {res['branch']}, rig {rig.name}, occlusion {s.occlusion:g}, metal share {s.metal_share:g}"
+                       + (f", pairs within {s.max_pair_angle:g} deg" if s.max_pair_angle is not None else "")
+                       + (f", clusters of {s.cluster_size} within {s.cluster_radius:g} mm" if s.cluster_size > 1 else "")
                        + (f", physical noise {noise.to_dict()}" if noise is not None else "")
                        + "".join(f", {key} {val:g}" for key, val in randomisation.items()) + ")")
 

@@ -164,3 +164,219 @@ def test_resume_with_a_missing_checkpoint_names_it(tmp_path, capsys):
     capsys.readouterr()
     assert main(["train", "--out", str(out), "--resume", "--quiet"]) == 2
     assert "last.pt" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------- the generated options
+# `lumimvs train`'s options are generated from TrainConfig (lumimvs.cli_config). The configurations
+# below are what the hand-written options made for the same argv before (captured from that code;
+# each as its difference from TrainConfig() or from the resumed run's config, and sensor_noise as its
+# difference from SensorNoiseConfig()): the generator must make the same.
+SAME_AS_BEFORE_NEW = [
+    ([], {}),
+    (["--steps", "5"], {"steps_sensitive": 1, "steps_insensitive": 1, "steps_joint": 3}),
+    (["--steps", "500000", "--branch", "sensitive"],
+     {"steps_sensitive": 0, "steps_insensitive": 0, "steps_joint": 500000,
+      "network": {"branch": "sensitive", "m_insensitive": 0}}),
+    (["--branch", "insensitive", "--steps", "9"],
+     {"steps_sensitive": 0, "steps_insensitive": 0, "steps_joint": 9,
+      "network": {"branch": "insensitive", "m_sensitive": 0}}),
+    (["--branch", "both", "--m-insensitive", "0"], {"network": {"m_insensitive": 0, "branch": "both"}}),
+    (["--steps", "10", "--init", "default", "--freeze-patterns"],
+     {"steps_sensitive": 0, "steps_insensitive": 0, "steps_joint": 10, "init": "default", "freeze_patterns": True}),
+    (["--steps", "10", "--steps-joint", "7", "--k", "30", "--lr", "1e-3", "--lam", "0", "--m-sensitive", "5",
+      "--m-insensitive", "3", "--seed", "4", "--device", "cpu", "--threads", "2", "--checkpoint-every", "10",
+      "--log-every", "5", "--eval-batches", "3", "--steps-sensitive", "2", "--steps-insensitive", "0"],
+     {"steps_sensitive": 2, "steps_insensitive": 0, "steps_joint": 7, "k": 30, "lr": 0.001, "lam": 0.0, "seed": 4,
+      "network": {"m_sensitive": 5, "m_insensitive": 3}, "checkpoint_every": 10, "log_every": 5, "eval_batches": 3,
+      "device": "cpu", "threads": 2}),
+    (["--occlusion", "0.5", "--metal-share", "0.25", "--max-pair-angle", "45", "--cluster-size", "5",
+      "--cluster-radius", "2", "--led-gain", "0.05", "--view-gain", "0.05", "--interreflection", "0.5",
+      "--interreflection-strength", "0.2"],
+     {"occlusion": 0.5, "metal_share": 0.25, "max_pair_angle": 45.0, "cluster_size": 5, "cluster_radius": 2.0,
+      "led_gain_sigma": 0.05, "view_gain_sigma": 0.05, "interreflection": 0.5, "interreflection_strength": 0.2}),
+    (["--noise", "physical"], {"sensor_noise": {}}),
+    (["--noise", "physical", "--full-well", "500", "--read-noise", "2", "--headroom", "1.5", "--relative-noise", "0.1",
+      "--gain-noise", "0.02", "--outlier-share", "0.01", "--outlier-kind", "salt", "--outlier-scale", "0.1"],
+     {"sensor_noise": {"full_well": 500.0, "read_noise": 2.0, "headroom": 1.5, "relative_sigma": 0.1,
+                       "gain_sigma": 0.02, "outlier_share": 0.01, "outlier_kind": "salt", "outlier_scale": 0.1}}),
+    (["--noise", "multiplicative"], {}),
+    (["--stop-at", "7", "--quiet", "--overwrite"], {}),
+    (["--ddp", "--device", "cpu"], {"device": "cpu"}),
+]
+SAME_AS_BEFORE_RESUME = [
+    (["--resume"], {}),
+    (["--resume", "--threads", "3", "--device", "cpu"], {"device": "cpu", "threads": 3}),
+    (["--resume", "--full-well", "600"], {"sensor_noise": {"full_well": 600.0}}),
+    (["--resume", "--noise", "multiplicative"], {"sensor_noise": None}),
+    (["--resume", "--noise", "physical", "--read-noise", "1"], {"sensor_noise": {"full_well": 500.0, "read_noise": 1.0}}),
+    (["--resume", "--steps", "20"], {"steps_joint": 20}),  # the run is a fine-tune: all joint
+    (["--resume", "--branch", "sensitive"], None),  # exit 2: the run's network has 5 insensitive measurements
+    (["--resume", "--rig", "lightstage-paper", "--init", "x"], {"rig": "lightstage-paper", "init": "x"}),
+]
+REFUSED_BEFORE_ANY_WORK = [
+    ["--read-noise", "2"], ["--noise", "multiplicative", "--outlier-kind", "salt"], ["--steps", "0"], ["--k", "1"],
+    ["--occlusion", "nan"], ["--max-pair-angle", "0"], ["--lr", "0"], ["--resume", "--overwrite"],
+    ["--noise", "physical", "--headroom", "0.5"], ["--outlier-share", "2"], ["--cluster-radius", "inf"],
+]
+
+
+class _FakeDist:
+    """What ``init_from_env`` returns under torchrun, without torchrun."""
+
+    is_main = True
+
+    def __init__(self, device):
+        self.device = device
+
+    def close(self):
+        pass
+
+
+@pytest.fixture
+def stub_run(monkeypatch):
+    """``lumimvs train`` with ``run`` stubbed: ``got`` receives the TrainConfig (as a dict) and ``run``'s arguments."""
+    import lumimvs.train.distributed as distributed
+    import lumimvs.train.trainer as trainer
+
+    got = {}
+
+    def fake_run(cfg, out, **kw):
+        got.update(cfg=cfg.to_dict(), kw=kw)
+        return out
+
+    monkeypatch.setattr(trainer, "run", fake_run)
+    monkeypatch.setattr(distributed, "init_from_env", _FakeDist)
+    return got
+
+
+def _expected(ref: dict, diff: dict) -> dict:
+    """``ref`` with ``diff`` on top; ``diff``'s sensor_noise is relative to ``SensorNoiseConfig()``."""
+    from lumimvs.model.sensor_noise import SensorNoiseConfig
+
+    out = {**ref, **diff}
+    if diff.get("sensor_noise") is not None:
+        out["sensor_noise"] = SensorNoiseConfig(**diff["sensor_noise"]).to_dict()
+    return out
+
+
+def _saved_run(path):
+    """A run folder with a config.json (a fine-tune with physical noise and a 5 + 5 network) to resume."""
+    from lumimvs.train.config import TrainConfig
+    from lumimvs.train.tasks.lightstage import CONFIG_FORMAT, resolve_rig
+
+    path.mkdir()
+    cfg = TrainConfig(rig=LITE, lr=1e-3, freeze_patterns=True, init="default", steps_sensitive=0,
+                      steps_insensitive=0, steps_joint=50, sensor_noise={"full_well": 500.0},
+                      network={"m_sensitive": 5}, metal_share=0.25).resolved(resolve_rig(LITE))
+    (path / "config.json").write_text(json.dumps({"format": CONFIG_FORMAT, "config": cfg.to_dict()}))
+    return cfg.to_dict()
+
+
+@pytest.mark.parametrize("argv, diff", SAME_AS_BEFORE_NEW, ids=[" ".join(a) or "none" for a, _ in SAME_AS_BEFORE_NEW])
+def test_generated_options_make_the_config_the_old_options_made(argv, diff, stub_run, tmp_path):
+    from lumimvs.train.config import TrainConfig
+
+    assert main(["train", "--rig", LITE, "--out", str(tmp_path / "run"), *argv]) == 0
+    assert stub_run["cfg"] == _expected(TrainConfig().to_dict(), {"rig": LITE, **diff})
+    kw = stub_run["kw"]
+    assert (kw["resume"], kw["overwrite"], kw["progress"], kw["stop_at"]) == (
+        False, "--overwrite" in argv, "--quiet" not in argv, 7 if "--stop-at" in argv else None)
+    assert isinstance(kw["dist"], _FakeDist) == ("--ddp" in argv)
+
+
+@pytest.mark.parametrize("argv, diff", SAME_AS_BEFORE_RESUME, ids=[" ".join(a) for a, _ in SAME_AS_BEFORE_RESUME])
+def test_generated_options_on_resume_change_what_the_old_ones_changed(argv, diff, stub_run, tmp_path):
+    base = _saved_run(tmp_path / "run")
+    rc = main(["train", "--out", str(tmp_path / "run"), *argv])
+    if diff is None:
+        assert rc == 2 and not stub_run
+        return
+    assert rc == 0 and stub_run["kw"]["resume"]
+    assert stub_run["cfg"] == _expected(base, diff)
+
+
+@pytest.mark.parametrize("argv", REFUSED_BEFORE_ANY_WORK, ids=" ".join)
+def test_bad_options_are_refused_before_any_work(argv, stub_run, tmp_path):
+    assert main(["train", "--rig", LITE, "--out", str(tmp_path / "run"), *argv]) == 2
+    assert not stub_run and not (tmp_path / "run").exists()
+
+
+def test_presets_are_valid_and_need_no_rig(stub_run, tmp_path):
+    from lumimvs.cli_config import with_values
+    from lumimvs.train.commands import TRAIN_PRESETS
+    from lumimvs.train.config import TrainConfig
+
+    assert set(TRAIN_PRESETS) >= {"paper", "quick"}
+    for name, preset in TRAIN_PRESETS.items():
+        assert main(["train", "--preset", name, "--out", str(tmp_path / name)]) == 0
+        want = TrainConfig.from_dict(with_values(TrainConfig().to_dict(), preset.values))
+        assert stub_run["cfg"] == want.to_dict()
+        want.validate()
+    # the paper's preset is the README's full training
+    main(["train", "--preset", "paper", "--out", str(tmp_path / "a")])
+    paper = stub_run["cfg"]
+    main(["train", "--rig", "lightstage-paper", "--steps", "500000", "--out", str(tmp_path / "b")])
+    assert stub_run["cfg"] == paper
+
+
+def test_explicit_options_override_the_preset(stub_run, tmp_path):
+    out = str(tmp_path / "run")
+    assert main(["train", "--preset", "quick", "--out", out, "--steps-joint", "5", "--rig", "lightstage-paper",
+                 "--k", "30"]) == 0
+    cfg = stub_run["cfg"]
+    assert (cfg["rig"], cfg["steps_sensitive"], cfg["steps_joint"], cfg["k"], cfg["eval_batches"]) == (
+        "lightstage-paper", 100, 5, 30, 20)
+    assert main(["train", "--preset", "quick", "--out", out, "--steps", "10"]) == 0
+    assert [stub_run["cfg"][f"steps_{p}"] for p in ("sensitive", "insensitive", "joint")] == [2, 2, 6]
+    assert main(["train", "--preset", "finetune-metal", "--out", out, "--steps", "1000", "--metal-share", "0.5",
+                 "--no-freeze-patterns"]) == 0
+    cfg = stub_run["cfg"]
+    assert (cfg["init"], cfg["steps_sensitive"], cfg["steps_joint"], cfg["metal_share"]) == ("default", 0, 1000, 0.5)
+    assert main(["train", "--preset", "nope", "--out", out]) == 2
+
+
+# what `evaluate-model` passed and printed with the hand-written options (captured from that code; the
+# model and the evaluation stubbed): the sampler's options are now SamplingConfig's, generated
+SAME_AS_BEFORE_EVALUATE = [
+    (["--json"], {}, None, '{"l_main": 1.0, "stderr": 0.1, "branch": "both", "k": 25, "batches": 200, "model": "m", '
+     '"occlusion": 0.0, "metal_share": 0.0, "max_pair_angle": null, "cluster_size": 1, "cluster_radius": 3.0}'),
+    (["--json", "--occlusion", "0.5", "--metal-share", "0.25", "--max-pair-angle", "45", "--cluster-size", "5",
+      "--cluster-radius", "2", "--k", "30", "--batches", "3", "--branch", "sensitive"],
+     {"occlusion": 0.5, "metal_share": 0.25, "max_pair_angle": 45.0, "cluster_size": 5, "cluster_radius": 2.0}, None,
+     '{"l_main": 1.0, "stderr": 0.1, "branch": "sensitive", "k": 30, "batches": 3, "model": "m", "occlusion": 0.5, '
+     '"metal_share": 0.25, "max_pair_angle": 45.0, "cluster_size": 5, "cluster_radius": 2.0}'),
+    (["--json", "--led-gain", "0.1", "--interreflection", "0.5"], {"led_gain_sigma": 0.1, "interreflection": 0.5}, None,
+     '{"l_main": 1.0, "stderr": 0.1, "branch": "both", "k": 25, "batches": 200, "model": "m", "occlusion": 0.0, '
+     '"metal_share": 0.0, "max_pair_angle": null, "cluster_size": 1, "cluster_radius": 3.0, "led_gain_sigma": 0.1, '
+     '"interreflection": 0.5}'),
+    (["--noise", "physical", "--gain-noise", "0.1", "--led-gain", "0.1", "--max-pair-angle", "20", "--cluster-size", "3"],
+     {"led_gain_sigma": 0.1, "max_pair_angle": 20.0, "cluster_size": 3}, {"gain_sigma": 0.1},
+     "L_main = 1.00 +- 0.10 (k = 25, 200 batches, branch both, rig lightstage-lite, occlusion 0, metal share 0, "
+     "pairs within 20 deg, clusters of 3 within 3 mm, physical noise {'full_well': 20000.0, 'read_noise': 3.0, "
+     "'headroom': 1.25, 'relative_sigma': 0.0, 'gain_sigma': 0.1, 'outlier_share': 0.0, 'outlier_kind': 'student_t', "
+     "'outlier_scale': 0.05, 'outlier_dof': 3}, led_gain_sigma 0.1)"),
+]
+
+
+@pytest.mark.parametrize("argv, sampling, noise, printed", SAME_AS_BEFORE_EVALUATE,
+                         ids=[" ".join(a) for a, *_ in SAME_AS_BEFORE_EVALUATE])
+def test_evaluate_model_generated_options_same_as_before(argv, sampling, noise, printed, monkeypatch, capsys):
+    import lumimvs.train.commands as commands
+    import lumimvs.train.evaluate as evaluate
+    from lumimvs.model.sensor_noise import SensorNoiseConfig
+    from lumimvs.render.sampling import SamplingConfig
+    from lumimvs.rig import load_rig
+
+    got = {}
+
+    def fake_evaluate(net, rig, **kw):
+        got.update(kw)
+        return {"l_main": 1.0, "stderr": 0.1, "branch": kw["branch"] or "both", "k": kw["k"], "batches": kw["n_batches"]}
+
+    monkeypatch.setattr(commands, "_load", lambda model_dir, rig_spec: (torch.nn.Identity(), load_rig(LITE)))
+    monkeypatch.setattr(evaluate, "evaluate_model", fake_evaluate)
+    capsys.readouterr()
+    assert main(["evaluate-model", "--model", "m", *argv]) == 0
+    assert got["sampling"] == SamplingConfig(**sampling)
+    assert got["sensor_noise"] == (None if noise is None else SensorNoiseConfig(**noise))
+    assert capsys.readouterr().out.strip() == printed
