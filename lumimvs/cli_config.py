@@ -46,9 +46,21 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-def help_text(doc: str) -> str:
-    """A field docstring as option help: reST's ````literal```` quotes dropped (a terminal shows them raw)."""
-    return doc.replace("``", "")
+def first_sentence(doc: str) -> str:
+    """The first sentence of a docstring: up to the first full stop outside parentheses that is
+    followed by a capital (``e.g. 0.1`` and ``SamplingConfig.occlusion`` do not end it)."""
+    depth = 0
+    for i, ch in enumerate(doc):
+        depth += {"(": 1, ")": -1}.get(ch, 0)
+        if ch == "." and depth <= 0 and doc[i + 1:i + 3].strip()[:1].isupper() and doc[i + 1:i + 2] == " ":
+            return doc[:i + 1]
+    return doc
+
+
+def help_text(doc: str, full: bool = False) -> str:
+    """A field docstring as option help: its first sentence (``full``: all of it), reST's
+    ````literal```` quotes dropped (a terminal shows them raw)."""
+    return (doc if full else first_sentence(doc)).replace("``", "")
 
 
 def _hints(cls: type) -> dict[str, Any]:
@@ -131,12 +143,13 @@ class ConfigOptions:
     the same name can decorate one command. ``overrides``: ``{field: {...}}`` of ``click.option``
     keyword arguments (``type`` for bounds, ``metavar``, ``help``) plus ``aliases`` (names shown
     before the field's own, e.g. an existing short name); a field's ``metadata["cli"]`` is read the
-    same way. ``help_prefix`` starts every help. A field of a type with no option is, with
+    same way. The help is the docstring's first sentence (``full_help``: all of it), after
+    ``help_prefix``. A field of a type with no option is, with
     ``unknown="skip"``, listed in ``skipped``; with ``unknown="str"`` it is taken as a string
     (listed in ``as_string``)."""
 
     def __init__(self, cls: type, *, prefix: str = "", exclude=(), only=None, overrides=None,
-                 help_prefix: str = "", unknown: Literal["skip", "str"] = "skip"):
+                 help_prefix: str = "", full_help: bool = False, unknown: Literal["skip", "str"] = "skip"):
         self.cls = cls
         self.skipped: list[str] = []
         self.as_string: list[str] = []
@@ -155,7 +168,7 @@ class ConfigOptions:
                     continue
                 self.as_string.append(f.name)
                 kw = {"type": click.STRING}
-            self.options[f.name] = self._option(f, prefix, kw, over, help_prefix + help_text(docs.get(f.name, "")))
+            self.options[f.name] = self._option(f, prefix, kw, over, help_prefix + help_text(docs.get(f.name, ""), full_help))
 
     @staticmethod
     def _option(f: dataclasses.Field, prefix: str, kw: dict, over: dict, help_text: str) -> Option:

@@ -13,7 +13,15 @@ import click
 import pytest
 from click.testing import CliRunner
 
-from lumimvs.cli_config import ConfigOptions, Preset, field_docs, help_text, preset_option, with_values
+from lumimvs.cli_config import (
+    ConfigOptions,
+    Preset,
+    field_docs,
+    first_sentence,
+    help_text,
+    preset_option,
+    with_values,
+)
 from lumimvs.cli_types import SHARE, FiniteFloat
 
 
@@ -29,7 +37,7 @@ class Demo:
     over two lines."""
 
     name: str = "x"
-    """A name."""
+    """A name (e.g. ``x``). The help shows only this first sentence."""
 
     flag: bool = False
     """Switch it on."""
@@ -97,7 +105,7 @@ def test_field_docs_are_read_from_the_source():
     assert docs["rate"] == "A share of ``something``, documented over two lines."
     assert "plain" not in docs  # no docstring
     assert field_docs(Later)["added"] == "A field added after the command was written."
-    assert field_docs(Later)["name"] == "A name."  # inherited
+    assert field_docs(Later)["name"] == field_docs(Demo)["name"]  # inherited
 
 
 def test_option_names_types_and_help():
@@ -117,6 +125,15 @@ def test_option_names_types_and_help():
         param = p[opt.decls[0].split("/")[0]]
         assert param.help == help_text(field_docs(Demo).get(name, ""))
     assert p["--rate"].help == "A share of something, documented over two lines."
+    assert p["--name"].help == "A name (e.g. x)."  # the first sentence
+
+
+def test_full_help_and_first_sentences():
+    _, opts = _command(full_help=True, help_prefix="Demo: ")
+    assert opts.options["name"].kwargs["help"] == "Demo: A name (e.g. x). The help shows only this first sentence."
+    assert first_sentence("Std of N(1, s) (the paper: 1 %). Copied into it.") == "Std of N(1, s) (the paper: 1 %)."
+    assert first_sentence("See ``SamplingConfig.occlusion``. 0 = none. Not here.") == (
+        "See ``SamplingConfig.occlusion``. 0 = none.")
 
 
 def test_unknown_types_can_be_taken_as_strings():
