@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, PCA, POSITIVE
+from lumimvs.features.commands import BLUR_HELP, MEASUREMENT_BLUR
 from lumimvs.features.registry import MethodChoice
 
 
@@ -35,9 +36,8 @@ def register(cli: click.Group) -> None:
 @click.option("--model", default=None, help="Model folder (features method).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--pca", "pca_components", type=PCA, default=4, show_default=True, help="PCA channels kept.")
-@click.option("--measurement-blur", type=NON_NEGATIVE, default=0.0, show_default=True, metavar="PX",
-              help="Smooth the measurements over the object by a Gaussian of PX pixels before the network "
-                   "(noisy photos; docs/results.md).")
+@click.option("--measurement-blur", type=MEASUREMENT_BLUR, default=0.0, show_default=True, metavar="PX|auto",
+              help=BLUR_HELP)
 @click.option("--window-radius", type=click.IntRange(0, 32), default=None, help="PatchMatch window radius (COLMAP default 5).")
 @click.option("--window-step", type=click.IntRange(1, 16), default=None, help="PatchMatch window step (lumimvs default 2, COLMAP 1).")
 @click.option("--iterations", type=click.IntRange(0, 1000), default=None, help="PatchMatch iterations (COLMAP default 5).")

@@ -15,6 +15,24 @@ def register(cli: click.Group) -> None:
     cli.add_command(features)
 
 
+class BlurParam(click.ParamType):
+    """``--measurement-blur``: a finite number of pixels >= 0, or ``auto``."""
+
+    name = "px|auto"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, str) and value.strip().lower() == "auto":
+            return "auto"
+        return NON_NEGATIVE.convert(value, param, ctx)
+
+
+MEASUREMENT_BLUR = BlurParam()
+#: The help of ``--measurement-blur`` (``features`` and ``reconstruct``).
+BLUR_HELP = ("Smooth the measurements over the object by a Gaussian of PX pixels before the network, or 'auto': "
+             "1 px when the capture's pixel-to-pixel noise is above a threshold (photos noisier than a well-exposed "
+             "camera's; features/config.json records the noise found).")
+
+
 @click.command()
 @click.argument("capture", type=click.Path(path_type=Path))
 @click.option("--out", type=OUT_DIR, required=True, help="Reconstruction folder (features/ goes inside).")
@@ -22,8 +40,8 @@ def register(cli: click.Group) -> None:
               help="Feature method (lumimvs.features.registry).")
 @click.option("--model", default=None, help="Model folder (features method).")
 @click.option("--pca", "pca_components", type=PCA, default=4, show_default=True, help="PCA channels kept.")
-@click.option("--measurement-blur", type=NON_NEGATIVE, default=0.0, show_default=True, metavar="PX",
-              help="Smooth the measurements over the object by a Gaussian of PX pixels before the network.")
+@click.option("--measurement-blur", type=MEASUREMENT_BLUR, default=0.0, show_default=True, metavar="PX|auto",
+              help=BLUR_HELP)
 @click.option("--batch", type=BATCH, default=16384, show_default=True, help="Pixels per network pass.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--mask-saturated", is_flag=True, help="Leave saturated pixels (a PNG photo at its maximum) out of the "

@@ -41,6 +41,7 @@ from lumimvs.capture.format import Capture, load_capture
 from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.features.pca import PCA, fit_pca
 from lumimvs.features.registry import get_method, method_names
+from lumimvs.features.smoothing import auto_blur
 from lumimvs.io.files import atomic_path, check_output_dir, load_npy, write_json_atomic
 from lumimvs.io.images import write_png
 from lumimvs.io.provenance import capture_identity, check_rerun
@@ -64,9 +65,11 @@ class FeatureConfig:
     """``auto`` (CUDA if available), ``cpu`` or ``cuda``."""
     measurement_noise: float = 0.0
     """Multiply the rebuilt measurements by N(1, sigma) (the paper's robustness study)."""
-    measurement_blur: float = 0.0
+    measurement_blur: float | str = 0.0
     """Smooth the rebuilt measurements over the object's pixels by a Gaussian of this many pixels
-    before the network (``lumimvs.features.smoothing``; 0: off, the paper's)."""
+    before the network (``lumimvs.features.smoothing``; 0: off, the paper's), or ``"auto"``: by
+    ``AUTO_BLUR_SIGMA`` if the capture's measured pixel noise is above ``AUTO_BLUR_NOISE``, else 0
+    (``smoothing.auto_blur``; what it found is in ``config.json``)."""
     seed: int = 0
     """Seed of ``measurement_noise`` and of the PCA subsample."""
     mask_saturated: bool = False
@@ -88,7 +91,11 @@ class FeatureConfig:
         check_number("FeatureConfig", "pca_components", self.pca_components, PCA_RANGE)
         check_number("FeatureConfig", "batch", self.batch, BATCH)
         check_number("FeatureConfig", "measurement_noise", self.measurement_noise, NON_NEGATIVE)
-        check_number("FeatureConfig", "measurement_blur", self.measurement_blur, NON_NEGATIVE)
+        if self.measurement_blur != "auto":
+            if isinstance(self.measurement_blur, str):
+                raise LumimvsError(f"FeatureConfig.measurement_blur: {self.measurement_blur!r} is neither a number "
+                                   "of pixels nor 'auto'")
+            check_number("FeatureConfig", "measurement_blur", self.measurement_blur, NON_NEGATIVE)
 
 
 class ScreenedCapture(Capture):
@@ -259,6 +266,20 @@ def _features_by_tasks(method, cfg: FeatureConfig, capture: Capture, scratch: Pa
     return per_view, masks, saturated
 
 
+def _resolve_blur(cfg: FeatureConfig, method, capture: Capture) -> tuple[FeatureConfig, dict | None]:
+    """``cfg`` with a number for ``measurement_blur = "auto"`` (a method without measurements: 0),
+    and the record of what was found (``None`` when nothing was asked)."""
+    if cfg.measurement_blur != "auto":
+        return cfg, None
+    if not method.uses_model:
+        return dataclasses.replace(cfg, measurement_blur=0.0), None
+    views = sorted({0, capture.num_views // 2})
+    found = auto_blur([(capture.measurements(v, "model"), view_mask(capture, v)) for v in views])
+    for v in views:  # the views' own tasks read their photos again and count their saturated pixels then
+        capture.saturated.pop(v, None)
+    return dataclasses.replace(cfg, measurement_blur=found["sigma"]), {**found, "views": views}
+
+
 def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
         progress: bool = True, executor=None) -> Path:
     """Write ``OUT/features/NN.npy`` for every view of the capture; returns ``OUT/features``.
@@ -289,15 +310,16 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
         return fdir
     V = capture.num_views
     scratch = fdir / "partial"
+    work, blur = _resolve_blur(cfg, method, capture)
     if getattr(method, "per_view_tasks", False):
-        key = {"made_from": made_from, "config": cfg.to_dict()}
-        per_view, masks, saturated = _features_by_tasks(method, cfg, capture, scratch, key, overwrite, progress,
+        key = {"made_from": made_from, "config": work.to_dict()}
+        per_view, masks, saturated = _features_by_tasks(method, work, capture, scratch, key, overwrite, progress,
                                                         executor)
     else:
         masks = [view_mask(capture, v) for v in range(V)]
         saturated = [0] * V
         rng = np.random.default_rng(cfg.seed)
-        per_view = method.view_features(capture, cfg, masks, saturated, rng, progress)
+        per_view = method.view_features(capture, work, masks, saturated, rng, progress)
     pca: PCA | None = None
     if method.always_pca or per_view[0].shape[1] > cfg.pca_components:
         pca = fit_pca(np.concatenate(per_view), cfg.pca_components, seed=cfg.seed)
@@ -320,6 +342,8 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
            "channels": int(allf.shape[1]), "pixels": int(len(allf)), "made_from": made_from,
            "saturated_pixels": {"total": int(sum(saturated)), "per_view": saturated,
                                 "masked_out": cfg.mask_saturated}}
+    if blur is not None:
+        doc["measurement_blur"] = blur
     if model_sha is not None:
         doc["model_sha256"] = model_sha
     if pca is not None:

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from lumimvs.features.smoothing import masked_gaussian
+from lumimvs.features.smoothing import AUTO_BLUR_NOISE, AUTO_BLUR_SIGMA, auto_blur, masked_gaussian, relative_noise
 
 
 def reference(x, mask, sigma, truncate=3.0):
@@ -47,3 +47,44 @@ def test_off_mask_values_do_not_leak_and_noise_falls_as_the_closed_form():
     inner = y[10:-10, 10:100, 0]
     assert inner.std() == pytest.approx(0.1 / np.sqrt(4 * np.pi * sigma**2), rel=0.05)
     assert masked_gaussian(x, mask, 0.0) is x
+
+
+def _smooth_field(h=120, w=150, d=24, seed=5):
+    """A smooth vector field: a linear ramp in every component plus a slow sine, all positive."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:h, :w].astype(np.float32)
+    a, b = rng.uniform(-0.004, 0.004, (2, d)).astype(np.float32)
+    base = rng.uniform(0.5, 1.5, d).astype(np.float32)
+    return base + a * yy[..., None] + b * xx[..., None] + 0.1 * np.sin(xx / 25.0)[..., None]
+
+
+@pytest.mark.parametrize("s", [0.01, 0.03, 0.1])
+def test_relative_noise_recovers_the_noise_of_a_smooth_field(s):
+    rng = np.random.default_rng(6)
+    x = _smooth_field()
+    mask = np.zeros(x.shape[:2], bool)
+    mask[5:-5, 10:-20] = True
+    noisy = x * rng.normal(1.0, s, x.shape).astype(np.float32)
+    noisy[~mask] = 1e3  # off the mask: never read
+    assert relative_noise(noisy, mask) == pytest.approx(s, rel=0.05)
+
+
+def test_relative_noise_ignores_smooth_shading_and_a_few_edges():
+    x = _smooth_field()
+    mask = np.ones(x.shape[:2], bool)
+    assert relative_noise(x, mask) < 2e-3  # the sine's curvature is all that is left
+    x[:, 70:] *= 0.3                       # a shadow edge: 2 of 150 columns respond
+    assert relative_noise(x, mask) < 2e-3
+    assert np.isnan(relative_noise(x, np.eye(*mask.shape, dtype=bool)))  # no 3 x 3 block on the mask
+
+
+def test_auto_blur_smooths_only_noisy_measurements():
+    rng = np.random.default_rng(7)
+    x = _smooth_field()
+    mask = np.ones(x.shape[:2], bool)
+    quiet = x * rng.normal(1.0, AUTO_BLUR_NOISE / 2, x.shape).astype(np.float32)
+    loud = x * rng.normal(1.0, AUTO_BLUR_NOISE * 2, x.shape).astype(np.float32)
+    assert auto_blur([(quiet, mask)])["sigma"] == 0.0
+    found = auto_blur([(loud, mask), (loud[::-1], mask)])
+    assert found["sigma"] == AUTO_BLUR_SIGMA and found["noise"] == pytest.approx(2 * AUTO_BLUR_NOISE, rel=0.05)
+    assert len(found["per_view"]) == 2

@@ -179,3 +179,38 @@ def test_scratch_of_other_settings_is_not_reused(model_capture, tmp_path, monkey
     run(b, cap_dir, rec, progress=False)
     run(b, cap_dir, tmp_path / "clean", progress=False)
     assert _feature_bytes(rec) == _feature_bytes(tmp_path / "clean")
+
+
+def test_auto_measurement_blur_is_the_explicit_blur_it_found(model_capture, tmp_path, monkeypatch):
+    import lumimvs.features.smoothing as smoothing
+
+    root, cap_dir = model_capture
+    model = str(root / "model")
+    explicit = {s: np.load(run(FeatureConfig(model=model, measurement_blur=s), cap_dir, tmp_path / f"b{s}",
+                               progress=False) / "01.npy") for s in (0.0, 1.0)}
+    for threshold, sigma in ((1e9, 0.0), (0.0, 1.0)):  # never noisy enough / always
+        monkeypatch.setattr(smoothing, "AUTO_BLUR_NOISE", threshold)
+        fdir = run(FeatureConfig(model=model, measurement_blur="auto"), cap_dir, tmp_path / f"auto{sigma}", progress=False)
+        doc = json.loads((fdir / "config.json").read_text())
+        assert doc["config"]["measurement_blur"] == "auto" and doc["measurement_blur"]["sigma"] == sigma
+        assert doc["measurement_blur"]["views"] == [0, 1] and 0 < doc["measurement_blur"]["noise"] < 1
+        np.testing.assert_array_equal(np.load(fdir / "01.npy"), explicit[sigma])
+    assert not np.array_equal(explicit[0.0], explicit[1.0])
+    fdir = run(FeatureConfig(method="fullon", measurement_blur="auto"), cap_dir, tmp_path / "fullon", progress=False)
+    assert "measurement_blur" not in json.loads((fdir / "config.json").read_text())  # no measurements to smooth
+    with pytest.raises(LumimvsError, match="neither a number of pixels nor 'auto'"):
+        FeatureConfig(measurement_blur="1px").validate()
+
+
+@pytest.mark.parametrize("text,want", [("auto", "auto"), (" AUTO", "auto"), ("1.5", 1.5), ("0", 0.0),
+                                       ("nan", None), ("-1", None), ("1px", None)])
+def test_measurement_blur_option(text, want):
+    import click
+
+    from lumimvs.features.commands import MEASUREMENT_BLUR
+
+    if want is None:
+        with pytest.raises(click.BadParameter):
+            MEASUREMENT_BLUR.convert(text, None, None)
+    else:
+        assert MEASUREMENT_BLUR.convert(text, None, None) == want
