@@ -42,10 +42,33 @@ def test_uninformative_features_score_about_k_ln_k(lite):
     assert res["k"] == 25 and res["batches"] == 100 and res["seed"] == EVAL_SEED
 
 
-def test_random_init_network_is_near_random(lite):
-    res = evaluate_model(_net(lite), lite, n_batches=50)
-    assert 74.0 < res["l_main"] < 82.0, res  # measured 78.4: an untrained net is barely informative
-    assert 0 < res["stderr"] < 0.5
+def _reference_l_main(net, rig, n_batches, branch, k=25):
+    """L_main recomputed the slow way: the held-out batches drawn again, the paper's E1 loss
+    written out per pair in float64 (row and column softmax over negative distances)."""
+    from lumimvs.render.sampling import SamplingConfig, sample_training_batch
+
+    rng = heldout_rng(EVAL_SEED)
+    losses = []
+    net.eval()
+    with torch.no_grad():
+        for _ in range(n_batches):
+            b = sample_training_batch(rig, k, rng, SamplingConfig())
+            h = net(torch.from_numpy(b.lumitexels), torch.from_numpy(b.view_spec), branch).double().numpy()
+            d = np.array([[np.linalg.norm(h[i, 0] - h[j, 1]) for j in range(k)] for i in range(k)])
+            row = [d[i, i] + math.log(np.exp(-d[i]).sum()) for i in range(k)]
+            col = [d[j, j] + math.log(np.exp(-d[:, j]).sum()) for j in range(k)]
+            losses.append(0.5 * (sum(row) + sum(col)))
+    return float(np.mean(losses)), float(np.std(losses, ddof=1))
+
+
+@pytest.mark.parametrize("branch", [None, "sensitive", "insensitive"])
+def test_l_main_equals_the_loss_written_out(lite, branch):
+    net = _net(lite)
+    res = evaluate_model(net, lite, n_batches=4, branch=branch)
+    want, std = _reference_l_main(net, lite, 4, branch or net.config.branch)
+    assert res["l_main"] == pytest.approx(want, rel=1e-5)
+    assert res["std"] == pytest.approx(std, rel=1e-3) and res["stderr"] == pytest.approx(std / 2, rel=1e-3)
+    assert res["branch"] == (branch or net.config.branch)
 
 
 def test_fixed_set_deterministic_and_mode_restored(lite):
@@ -57,13 +80,6 @@ def test_fixed_set_deterministic_and_mode_restored(lite):
     assert a == b  # eval mode: no noise; the held-out set is fixed
     c = evaluate_model(net, lite, n_batches=5, seed=EVAL_SEED + 1)
     assert c["l_main"] != a["l_main"]
-
-
-def test_branch_scores(lite):
-    net = _net(lite)
-    for br in ("sensitive", "insensitive"):
-        res = evaluate_model(net, lite, n_batches=3, branch=br)
-        assert res["branch"] == br and 60 < res["l_main"] < 85
 
 
 def test_heldout_stream_differs_from_training(lite):
