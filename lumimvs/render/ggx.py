@@ -7,6 +7,8 @@ Directions are unit vectors ``(..., 3)`` in the local shading frame (tangent, bi
 
 with the anisotropic GGX distribution D, Schlick's Fresnel with F0 = 0.04 and the separable
 Smith masking-shadowing G = G1(w_i) G1(w_o); zero where ``cos_i <= 0`` or ``cos_o <= 0``.
+Optionally F is per point (``fresnel_reflectance``): Schlick's with another F0, or the exact
+reflectance of a dielectric or a conductor (``lumimvs.render.fresnel``).
 These functions are the readable definition; ``lumimvs.render.kernels`` fuses the same algebra.
 """
 
@@ -32,6 +34,18 @@ def _zero_unless(cond, x):
     return torch.where(cond, x, torch.zeros_like(x))
 
 
+def _where(cond, a, b):
+    if isinstance(cond, np.ndarray) or np.isscalar(cond):
+        return np.where(cond, a, b)
+    import torch
+
+    return torch.where(cond, a, b)
+
+
+def _max0(x):
+    return np.maximum(x, 0.0) if isinstance(x, np.ndarray) or np.isscalar(x) else x.clamp(min=0.0)
+
+
 def _sum_last(x):
     return x.sum(-1, keepdims=True) if isinstance(x, np.ndarray) else x.sum(-1, keepdim=True)
 
@@ -55,20 +69,65 @@ def smith_g1(w, alpha_x, alpha_y):
     return _zero_unless(wz > 0, g)
 
 
-def schlick_fresnel(cos_d, f0: float = F0_DIELECTRIC):
-    """Schlick's approximation ``F = F0 + (1 - F0) (1 - cos_d)^5``, ``cos_d = w_i . h``."""
+def schlick_fresnel(cos_d, f0=F0_DIELECTRIC):
+    """Schlick's approximation ``F = F0 + (1 - F0) (1 - cos_d)^5``, ``cos_d = w_i . h``; ``f0`` per point or one."""
     return f0 + (1.0 - f0) * (1.0 - cos_d) ** 5
 
 
-def ggx_brdf(wi, wo, rho_d, rho_s, alpha_x, alpha_y):
+def fresnel_dielectric(cos_d, eta):
+    """Exact unpolarised reflectance of a dielectric of relative IOR ``eta``, light arriving from
+    outside at ``cos_d = w_i . h`` in [0, 1]: the mean of the squared s and p amplitudes
+    ``(c - eta c_t) / (c + eta c_t)`` and ``(eta c - c_t) / (eta c + c_t)``; 1 under total
+    internal reflection (``eta < 1``)."""
+    sin2_t = (1.0 - cos_d**2) / eta**2
+    cos_t = _sqrt(_max0(1.0 - sin2_t))
+    rs = (cos_d - eta * cos_t) / (cos_d + eta * cos_t)
+    rp = (eta * cos_d - cos_t) / (eta * cos_d + cos_t)
+    return _where(sin2_t >= 1.0, 1.0, 0.5 * (rs**2 + rp**2))
+
+
+def fresnel_conductor(cos_d, eta, k):
+    """Exact unpolarised reflectance of complex IOR ``eta + i k`` at ``cos_d`` in [0, 1].
+
+    With ``a^2 + b^2 = |eta^2 - k^2 - sin^2 + 2 i eta k|`` and ``a^2 = (a^2 + b^2 + eta^2 - k^2 -
+    sin^2) / 2``: ``R_s = (a^2 + b^2 + cos^2 - 2 a cos) / (... + 2 a cos)``, ``R_p = R_s (
+    (a^2 + b^2) cos^2 + sin^4 - 2 a cos sin^2) / (... + 2 a cos sin^2)``, ``F = (R_s + R_p) / 2``.
+    The dielectric's when ``k = 0``.
+    """
+    cos2 = cos_d**2
+    sin2 = 1.0 - cos2
+    t1 = eta**2 - k**2 - sin2
+    a2b2 = _sqrt(t1**2 + 4.0 * eta**2 * k**2)
+    a = _sqrt(_max0(0.5 * (a2b2 + t1)))
+    s1, s2 = a2b2 + cos2, 2.0 * a * cos_d
+    rs = (s1 - s2) / (s1 + s2)
+    p1, p2 = a2b2 * cos2 + sin2**2, s2 * sin2
+    rp = rs * (p1 - p2) / (p1 + p2)
+    return 0.5 * (rs + rp)
+
+
+def fresnel_reflectance(cos_d, f0=F0_DIELECTRIC, eta=None, k=None):
+    """The per-point Fresnel of ``lumimvs.render.fresnel.Fresnel``: Schlick's with ``f0`` where
+    ``eta`` is ``None`` or 0, else ``fresnel_conductor(cos_d, eta, k)`` (``k`` ``None``: 0)."""
+    schlick = schlick_fresnel(cos_d, f0)
+    if eta is None:
+        return schlick
+    k = 0.0 * eta if k is None else k
+    safe = _where(eta > 0, eta, 1.0 + 0.0 * eta)
+    return _where(eta > 0, fresnel_conductor(cos_d, safe, k), schlick)
+
+
+def ggx_brdf(wi, wo, rho_d, rho_s, alpha_x, alpha_y, f0=F0_DIELECTRIC, eta=None, k=None):
     """The BRDF ``f(w_i, w_o)`` (1/sr) for local unit directions ``wi, wo (..., 3)``.
 
-    Material parameters broadcast against ``wi[..., 0]``.
+    Material parameters broadcast against ``wi[..., 0]``; ``f0, eta, k``: the Fresnel of
+    ``fresnel_reflectance`` (default Schlick at ``F0 = 0.04``, the paper's).
     """
     cos_i, cos_o = wi[..., 2], wo[..., 2]
     h = wi + wo
     h = h / _sqrt(_sum_last(h * h))
     cos_d = (wi * h).sum(-1)
-    spec = ggx_ndf(h, alpha_x, alpha_y) * schlick_fresnel(cos_d) * smith_g1(wi, alpha_x, alpha_y) * smith_g1(wo, alpha_x, alpha_y)
+    fres = fresnel_reflectance(cos_d, f0, eta, k)
+    spec = ggx_ndf(h, alpha_x, alpha_y) * fres * smith_g1(wi, alpha_x, alpha_y) * smith_g1(wo, alpha_x, alpha_y)
     f = rho_d / math.pi + rho_s * spec / (4.0 * cos_i * cos_o)
     return _zero_unless((cos_i > 0) & (cos_o > 0), f)

@@ -6,6 +6,11 @@ of ``lumimvs.render.ggx`` with the ``cos_i`` of the rendering equation cancelled
 ``1 / (4 cos_i cos_o)`` of the specular term:
 
     c = E Psi / r^2 * (rho_d / pi * cos_i + rho_s D F G1(w_i) G1(w_o) / (4 cos_o))
+
+F is Schlick's with a per-point F0 (0.04 without one, the paper's); a point with an exact Fresnel
+(a complex IOR, ``lumimvs.render.fresnel``) is rendered with F0 = 1 (Schlick's is then exactly 1)
+and its specular terms multiplied by the exact F in a second pass, so the first pass stays the one
+vectorised loop per emission profile.
 """
 
 from __future__ import annotations
@@ -32,21 +37,34 @@ def _table(c, table):
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
-def _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2, ay2, spec_scale,
-         lx, ly, lz, lnx, lny, lnz, le):
-    """One point-LED pair: (E / r^2, emission cosine, cos_i, specular term f_s cos_i)."""
-    one, zero, f0 = np.float32(1.0), np.float32(0.0), np.float32(F0_DIELECTRIC)
+def _to_led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, lx, ly, lz):
+    """World direction to LED ``l``, its local coordinates and ``r^2``."""
     dx, dy, dz = lx[l] - px, ly[l] - py, lz[l] - pz
     r2 = dx * dx + dy * dy + dz * dz
-    ir = one / math.sqrt(r2)
+    ir = np.float32(1.0) / math.sqrt(r2)
     wx, wy, wz = dx * ir, dy * ir, dz * ir
-    cos_emit = max(-(wx * lnx[l] + wy * lny[l] + wz * lnz[l]), zero)
-    ui, vi, ci = wx * tx + wy * ty + wz * tz, wx * bx + wy * by + wz * bz, wx * nx + wy * ny + wz * nz
-    cos_i = max(ci, zero)
+    return wx, wy, wz, wx * tx + wy * ty + wz * tz, wx * bx + wy * by + wz * bz, wx * nx + wy * ny + wz * nz, r2
+
+
+@nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
+def _half(ui, vi, ci, uo, vo, co):
+    """Local unit half vector of the light and view directions, and ``cos_d = w_i . h`` in [0, 1]."""
+    one, zero = np.float32(1.0), np.float32(0.0)
     hu, hv, hc = ui + uo, vi + vo, ci + co
     ih = one / math.sqrt(max(hu * hu + hv * hv + hc * hc, np.float32(1e-12)))
     hu, hv, hc = hu * ih, hv * ih, hc * ih
-    cos_d = min(max(ui * hu + vi * hv + ci * hc, zero), one)
+    return hu, hv, hc, min(max(ui * hu + vi * hv + ci * hc, zero), one)
+
+
+@nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
+def _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2, ay2, spec_scale, f0,
+         lx, ly, lz, lnx, lny, lnz, le):
+    """One point-LED pair: (E / r^2, emission cosine, cos_i, specular term f_s cos_i); Schlick's F0 ``f0``."""
+    one, zero = np.float32(1.0), np.float32(0.0)
+    wx, wy, wz, ui, vi, ci, r2 = _to_led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, lx, ly, lz)
+    cos_emit = max(-(wx * lnx[l] + wy * lny[l] + wz * lnz[l]), zero)
+    cos_i = max(ci, zero)
+    hu, hv, hc, cos_d = _half(ui, vi, ci, uo, vo, co)
     q = hu * hu * iax2 + hv * hv * iay2 + hc * hc
     m = one - cos_d
     m2 = m * m
@@ -55,10 +73,35 @@ def _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, ia
     return le[l] / r2, cos_emit, cos_i, spec_scale * fres * g1i / (q * q)
 
 
+@nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
+def fresnel_exact(c, eta, k):
+    """Float32 ``lumimvs.render.ggx.fresnel_conductor`` at ``cos_d = c`` of complex IOR ``eta + i k``."""
+    half, two = np.float32(0.5), np.float32(2.0)
+    cos2 = c * c
+    sin2 = np.float32(1.0) - cos2
+    t1 = eta * eta - k * k - sin2
+    a2b2 = math.sqrt(t1 * t1 + np.float32(4.0) * eta * eta * k * k)
+    a = math.sqrt(max(half * (a2b2 + t1), np.float32(0.0)))
+    s1, s2 = a2b2 + cos2, two * a * c
+    rs = (s1 - s2) / (s1 + s2)
+    p1, p2 = a2b2 * cos2 + sin2 * sin2, s2 * sin2
+    return half * (rs + rs * (p1 - p2) / (p1 + p2))
+
+
+@nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
+def _apply_exact(spe, eta, k, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, lx, ly, lz):
+    """Multiply the specular terms ``spe (L,)`` of a point rendered at F0 = 1 by its exact Fresnel."""
+    for l in range(spe.shape[0]):
+        _, _, _, ui, vi, ci, _ = _to_led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, lx, ly, lz)
+        spe[l] *= fresnel_exact(_half(ui, vi, ci, uo, vo, co)[3], eta, k)
+
+
 @nb.njit(parallel=True, fastmath=_FASTMATH, cache=True)
-def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, cam, lx, ly, lz, lnx, lny, lnz, le, psi_mode, exponent,
-                     table, vis, vis_cell, split, out):
+def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, f0_, ior, cam, lx, ly, lz, lnx, lny, lnz, le, psi_mode,
+                     exponent, table, vis, vis_cell, split, out):
     """``out (P, C, L)`` = lumitexels of world-frame points; ``psi_mode`` one of ``PSI_*``;
+    ``f0_`` per-point Schlick F0s ``(P,)``, or ``(0,)`` for the paper's 0.04; ``ior`` ``(P, 2)``
+    complex IORs ``(eta, k)``, a point's exact Fresnel where ``eta > 0``, or ``(0, 2)`` for none;
     ``vis`` a ``(P, L)`` visibility factor, or ``(0, 0)`` for none; with ``vis_cell`` (``(L,)``
     int64, else ``(0,)``) ``vis`` is ``(P, n_cells)`` and LED ``l`` reads column ``vis_cell[l]``.
 
@@ -85,6 +128,10 @@ def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, cam, lx, ly, lz, lnx
         g1o = np.float32(2.0) * co / (co + math.sqrt(co * co + ax * ax * uo * uo + ay * ay * vo * vo))
         spec_scale = rho_s[p] * g1o / (np.float32(4.0) * co) * np.float32(_INV_PI) / (ax * ay)
         iax2, iay2, ax2, ay2 = one / (ax * ax), one / (ay * ay), ax * ax, ay * ay
+        f0 = np.float32(F0_DIELECTRIC) if f0_.shape[0] == 0 else f0_[p]
+        exact = ior.shape[0] != 0 and ior[p, 0] > zero
+        if exact:
+            f0 = one
         # per LED: diffuse weight E Psi cos_i / r^2 and specular E Psi f_s cos_i / r^2
         dif = np.empty(n_led, dtype=np.float32)
         spe = np.empty(n_led, dtype=np.float32)
@@ -92,24 +139,26 @@ def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, cam, lx, ly, lz, lnx
         if psi_mode == PSI_COSINE:
             for l in range(n_led):
                 g, ce, cos_i, sp = _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2,
-                                        ay2, spec_scale, lx, ly, lz, lnx, lny, lnz, le)
+                                        ay2, spec_scale, f0, lx, ly, lz, lnx, lny, lnz, le)
                 g *= ce
                 dif[l] = g * cos_i
                 spe[l] = g * sp
         elif psi_mode == PSI_POWER:
             for l in range(n_led):
                 g, ce, cos_i, sp = _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2,
-                                        ay2, spec_scale, lx, ly, lz, lnx, lny, lnz, le)
+                                        ay2, spec_scale, f0, lx, ly, lz, lnx, lny, lnz, le)
                 g *= math.exp(exponent * math.log(max(ce, np.float32(1e-30))))
                 dif[l] = g * cos_i
                 spe[l] = g * sp
         else:
             for l in range(n_led):
                 g, ce, cos_i, sp = _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2,
-                                        ay2, spec_scale, lx, ly, lz, lnx, lny, lnz, le)
+                                        ay2, spec_scale, f0, lx, ly, lz, lnx, lny, lnz, le)
                 g *= _table(ce, table)
                 dif[l] = g * cos_i
                 spe[l] = g * sp
+        if exact:
+            _apply_exact(spe, ior[p, 0], ior[p, 1], px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, lx, ly, lz)
         if split:
             for l in range(n_led):
                 w = one if vis.shape[0] == 0 else vis[p, l if vis_cell.shape[0] == 0 else vis_cell[l]]

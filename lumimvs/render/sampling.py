@@ -23,14 +23,21 @@ degrees of turntable apart, the baselines the stereo matches over; the paper's g
 two angles. Optionally (``SamplingConfig.cluster_size``) the batch is clusters of neighbouring
 points, so that the loss's negatives include points a few mm away. Neither helped in a fine-tune
 (``docs/results.md``, "Training for what the stereo uses").
+
+Optionally (``SamplingConfig.conductor_share``, ``exact_dielectric_share``) points get another
+Fresnel than Schlick's at F0 = 0.04 (``lumimvs.render.fresnel``): conductors of real metals' complex
+indices, little diffuse and a metal's specular scale, and dielectrics with the exact Fresnel of an
+IOR range (``docs/results.md``, "Conductors and Fresnel in the generator").
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
+from lumimvs.render.fresnel import Fresnel, metal_channels, normal_reflectance
 from lumimvs.render.kernels import hide_cap_kernel
 from lumimvs.render.lumitexel import render_lumitexels, rig_cache
 from lumimvs.render.points import SurfacePoints
@@ -110,6 +117,30 @@ class SamplingConfig:
     averages to about ``s * mean(c)`` over the sphere."""
     interreflection_strength: float = 0.3
     """Largest strength ``s`` of the interreflection term, relative to the lumitexel's mean."""
+    conductor_share: float = 0.0
+    """Share of the points redrawn as conductors (0 = none, the paper's generator): one (metal, colour
+    channel) of ``lumimvs.render.fresnel.METALS`` uniformly, a grey complex IOR, with the Fresnel of
+    ``conductor_fresnel``, ``rho_d`` in ``conductor_rho_d_range``, ``rho_s`` in
+    ``conductor_rho_s_range`` and the roughness drawn as for every point (or log-uniformly in
+    ``conductor_alpha_range``). The paper's generator has Schlick at F0 = 0.04 only, whose
+    normal-incidence reflectance is a tenth of a metal's."""
+    conductor_fresnel: Literal["exact", "schlick"] = "exact"
+    """``exact``: the conductor's exact Fresnel of its complex IOR; ``schlick``: Schlick's with that
+    IOR's normal-incidence reflectance as F0 (the usual approximation of a metal)."""
+    conductor_rho_d_range: tuple[float, float] = (0.0, 0.05)
+    """Diffuse albedo of the conductors (uniform): little, a metal has none."""
+    conductor_rho_s_range: tuple[float, float] = (0.25, 1.0)
+    """Specular scale of the conductors (uniform); 1 is a clean polished metal, its Fresnel then
+    gives the reflectance (0.5-0.98 at normal incidence for the table's metals)."""
+    conductor_alpha_range: tuple[float, float] | None = None
+    """GGX roughness of the conductors, alpha_x and alpha_y log-uniform and independent; ``None``
+    keeps the roughness drawn for every point."""
+    exact_dielectric_share: float = 0.0
+    """Share of the points that are not conductors whose Fresnel is a dielectric's exact one, of an
+    IOR uniform in ``dielectric_ior_range`` (0 = Schlick at F0 = 0.04, the paper's: the exact
+    Fresnel of IOR 1.5 has that F0 but rises later and more steeply towards grazing)."""
+    dielectric_ior_range: tuple[float, float] = (1.3, 1.8)
+    """IOR range of the exact dielectrics (F0 0.017-0.082)."""
 
 
 @dataclass
@@ -128,6 +159,7 @@ class TrainingBatch:
             interreflection terms (strength 0: none); ``None`` without ``interreflection``.
         led_gain: ``(L,)`` LED calibration factors; ``None`` without ``led_gain_sigma``.
         view_gain: ``(k, 2)`` camera gain factors; ``None`` without ``view_gain_sigma``.
+        fresnel: the points' ``Fresnel``; ``None`` (Schlick at 0.04) without the Fresnel options.
     """
 
     lumitexels: np.ndarray
@@ -140,6 +172,7 @@ class TrainingBatch:
     bounce_strength: np.ndarray | None = None
     led_gain: np.ndarray | None = None
     view_gain: np.ndarray | None = None
+    fresnel: Fresnel | None = None
 
 
 def _orthonormal_tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -153,7 +186,18 @@ def _orthonormal_tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def sample_points(rng: np.random.Generator, k: int, rig: Rig, cfg: SamplingConfig = SamplingConfig()) -> SurfacePoints:
-    """``k`` random object-frame surface points with random GGX materials."""
+    """``k`` random object-frame surface points with random GGX materials (Schlick at F0 = 0.04;
+    ``sample_points_with_fresnel`` for the Fresnel options)."""
+    pts, fresnel = sample_points_with_fresnel(rng, k, rig, cfg)
+    if fresnel is not None:
+        raise ValueError("the sampling has Fresnel options: use sample_points_with_fresnel")
+    return pts
+
+
+def sample_points_with_fresnel(rng: np.random.Generator, k: int, rig: Rig, cfg: SamplingConfig = SamplingConfig()
+                               ) -> tuple[SurfacePoints, Fresnel | None]:
+    """``k`` random points as ``sample_points`` draws them, and their ``Fresnel`` (``None`` without
+    ``conductor_share`` or ``exact_dielectric_share``: Schlick at 0.04)."""
     lo, hi = (np.asarray(cfg.working_volume) if cfg.working_volume is not None else rig.working_volume)
     pos = rng.uniform(lo, hi, size=(k, 3))
     n = rng.normal(size=(k, 3))
@@ -175,8 +219,36 @@ def sample_points(rng: np.random.Generator, k: int, rig: Rig, cfg: SamplingConfi
         rho_s[m] = rng.uniform(*cfg.metal_rho_s_range, size=len(m))
         for col, (lo_a, hi_a) in enumerate((cfg.metal_alpha_x_range, cfg.metal_alpha_y_range)):
             alpha[m, col] = np.exp(rng.uniform(np.log(lo_a), np.log(hi_a), size=len(m)))
-    return SurfacePoints(position=pos, normal=n, tangent=tangent, rho_d=rho_d, rho_s=rho_s,
-                         alpha_x=alpha[:, 0], alpha_y=alpha[:, 1])
+    fresnel = None
+    if cfg.conductor_share > 0 or cfg.exact_dielectric_share > 0:  # likewise
+        fresnel = _draw_fresnel(rng, cfg, rho_d, rho_s, alpha)
+    pts = SurfacePoints(position=pos, normal=n, tangent=tangent, rho_d=rho_d, rho_s=rho_s,
+                        alpha_x=alpha[:, 0], alpha_y=alpha[:, 1])
+    return pts, fresnel
+
+
+def _draw_fresnel(rng: np.random.Generator, cfg: SamplingConfig, rho_d, rho_s, alpha) -> Fresnel:
+    """The Fresnel options of ``cfg``: redraw a share of the materials ``rho_d, rho_s (k,)``,
+    ``alpha (k, 2)`` as conductors (in place), give a share of the others an exact dielectric."""
+    if cfg.conductor_fresnel not in ("exact", "schlick"):
+        raise ValueError(f"conductor_fresnel must be 'exact' or 'schlick', got {cfg.conductor_fresnel!r}")
+    k = len(rho_d)
+    fresnel = Fresnel.default(k)
+    metal = rng.random(k) < cfg.conductor_share
+    c = np.flatnonzero(metal)
+    eta, kap = metal_channels()[rng.integers(len(metal_channels()), size=len(c))].T
+    if cfg.conductor_fresnel == "exact":
+        fresnel.eta[c], fresnel.k[c] = eta, kap
+    else:
+        fresnel.f0[c] = normal_reflectance(eta, kap)
+    rho_d[c] = rng.uniform(*cfg.conductor_rho_d_range, size=len(c))
+    rho_s[c] = rng.uniform(*cfg.conductor_rho_s_range, size=len(c))
+    if cfg.conductor_alpha_range is not None:
+        lo_a, hi_a = np.log(cfg.conductor_alpha_range)
+        alpha[c] = np.exp(rng.uniform(lo_a, hi_a, size=(len(c), 2)))
+    d = np.flatnonzero(~metal & (rng.random(k) < cfg.exact_dielectric_share))
+    fresnel.eta[d] = rng.uniform(*cfg.dielectric_ior_range, size=len(d))
+    return fresnel
 
 
 def led_directions_object_frame(points: SurfacePoints, theta: np.ndarray, rig: Rig) -> np.ndarray:
@@ -257,11 +329,12 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
     cam = rig.camera.center
     chosen_pts: list[SurfacePoints] = []
     chosen_theta: list[np.ndarray] = []
+    chosen_fresnel: list[Fresnel] = []
     need = k
     if cfg.cluster_size > 1:
         need = -(-k // cfg.cluster_size)  # the anchors
     while need > 0:
-        pts = sample_points(rng, need, rig, cfg)
+        pts, fres = sample_points_with_fresnel(rng, need, rig, cfg)
         cand = rng.uniform(0.0, 2 * np.pi, size=(need, cfg.angle_candidates))
         vis = facing_camera(pts, cand, cam)
         # random order of the candidates, visible ones first: the first two are a random visible pair
@@ -279,13 +352,18 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
         idx = np.flatnonzero(ok)
         chosen_pts.append(pts.take(idx))
         chosen_theta.append(pair[idx])
+        if fres is not None:
+            chosen_fresnel.append(fres.take(idx))
         need -= len(idx)
     points = _concat(chosen_pts)
     theta = np.concatenate(chosen_theta)
+    fresnel = Fresnel.concat(chosen_fresnel) if chosen_fresnel else None
     if cfg.cluster_size > 1:
-        points, theta = _clusters(points, theta, k, rng, cfg, cam)
+        points, theta, anchor = _clusters(points, theta, k, rng, cfg, cam)
+        fresnel = None if fresnel is None else fresnel.take(anchor)
     both = _concat([points, points])
-    lum = render_lumitexels(both, rig, np.concatenate([theta[:, 0], theta[:, 1]]), out=out)
+    lum = render_lumitexels(both, rig, np.concatenate([theta[:, 0], theta[:, 1]]), out=out,
+                            fresnel=None if fresnel is None else Fresnel.concat([fresnel, fresnel]))
     if lum.ndim == 3:
         lum = lum[:, 0]
     lum = np.stack([lum[:k], lum[k:]], axis=1)
@@ -311,7 +389,7 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
     if cfg.noise_sigma > 0:
         lum = lum * rng.normal(1.0, cfg.noise_sigma, size=lum.shape).astype(np.float32)
     view_spec = np.stack([np.cos(theta), np.sin(theta)], -1).astype(np.float32)
-    return TrainingBatch(lum, theta, view_spec, points, *occluder, **extra)
+    return TrainingBatch(lum, theta, view_spec, points, *occluder, **extra, fresnel=fresnel)
 
 
 def interreflection_term(lum: np.ndarray, theta: np.ndarray, rig: Rig, axis: np.ndarray,
@@ -368,7 +446,7 @@ def neighbours(anchor: SurfacePoints, offset: np.ndarray, curvature: np.ndarray)
 def _clusters(anchors: SurfacePoints, theta: np.ndarray, k: int, rng: np.random.Generator, cfg: SamplingConfig,
               cam: np.ndarray, tries: int = 8):
     """``k`` points: each anchor followed by its ``cluster_size - 1`` neighbours, all at the
-    anchor's angles. A neighbour that does not face the camera at both angles is redrawn; after
+    anchor's angles; also each point's anchor index. A neighbour that does not face the camera at both angles is redrawn; after
     ``tries`` it goes flat (curvature 0: the anchor's normal, which faces the camera wherever the
     point moves in the tangent plane)."""
     c = cfg.cluster_size
@@ -391,7 +469,7 @@ def _clusters(anchors: SurfacePoints, theta: np.ndarray, k: int, rng: np.random.
     out = anchors.take(a)
     for f in _FIELDS:
         getattr(out, f)[mates] = getattr(pts, f)
-    return out, theta[a]
+    return out, theta[a], a
 
 
 _FIELDS = ("position", "normal", "tangent", "rho_d", "rho_s", "alpha_x", "alpha_y")

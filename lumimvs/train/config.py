@@ -10,7 +10,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -26,7 +26,8 @@ PHASE_SHARES = {"sensitive": 0.2, "insensitive": 0.2, "joint": 0.6}
 #: Fields added after runs were first saved: an older run's config without them had their default.
 LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_angle": None, "cluster_size": 1,
                 "cluster_radius": 3.0, "sensor_noise": None, "led_gain_sigma": 0.0, "view_gain_sigma": 0.0,
-                "interreflection": 0.0, "interreflection_strength": 0.3, "freeze_patterns": False}
+                "interreflection": 0.0, "interreflection_strength": 0.3, "freeze_patterns": False,
+                "conductor_share": 0.0, "conductor_fresnel": "exact", "exact_dielectric_share": 0.0}
 
 
 @dataclass
@@ -100,6 +101,19 @@ class TrainConfig:
 
     interreflection_strength: float = 0.3
     """Largest strength of that term, relative to the lumitexel's mean (``SamplingConfig.interreflection_strength``)."""
+
+    conductor_share: float = 0.0
+    """Share of the training points redrawn as conductors: real metals' complex indices of refraction,
+    little diffuse, a metal's specular scale (``SamplingConfig.conductor_share``; 0 = the paper's
+    generator, Schlick's Fresnel at F0 = 0.04 only)."""
+
+    conductor_fresnel: Literal["exact", "schlick"] = "exact"
+    """Fresnel of those conductors: ``exact`` (of the complex index) or ``schlick`` (Schlick's with the
+    metal's normal-incidence reflectance as F0; ``SamplingConfig.conductor_fresnel``)."""
+
+    exact_dielectric_share: float = 0.0
+    """Share of the other training points given a dielectric's exact Fresnel of an IOR in [1.3, 1.8]
+    instead of Schlick's at F0 = 0.04 (``SamplingConfig.exact_dielectric_share``; 0 = the paper's)."""
 
     init: str | None = None
     """A model folder (or ``default``) whose weights start the run instead of a random
@@ -210,10 +224,13 @@ class TrainConfig:
                                                          and 0 < self.cluster_radius < math.inf):
             bad("cluster_radius", f"must be a finite number > 0 (mm), got {self.cluster_radius!r}")
         for fld, hi in (("led_gain_sigma", math.inf), ("view_gain_sigma", math.inf), ("interreflection", 1.0),
-                        ("interreflection_strength", math.inf)):
+                        ("interreflection_strength", math.inf), ("conductor_share", 1.0),
+                        ("exact_dielectric_share", 1.0)):
             v = getattr(self, fld)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= hi and math.isfinite(v)):
                 bad(fld, f"must be a finite number in [0, {hi:g}], got {v!r}")
+        if self.conductor_fresnel not in ("exact", "schlick"):
+            bad("conductor_fresnel", f"must be 'exact' or 'schlick', got {self.conductor_fresnel!r}")
         if not isinstance(self.freeze_patterns, bool):
             bad("freeze_patterns", f"must be true or false, got {self.freeze_patterns!r}")
         if self.init is not None and (not isinstance(self.init, str) or not self.init):

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from lumimvs.render import render_lumitexels
 from lumimvs.render.sampling import (
@@ -235,3 +236,63 @@ def test_interreflection_lobe_averages_to_its_strength():
     t = interreflection_term(lum, theta, RIG, axis, np.full(200, 0.25))
     # over random axes the lobe's LED mean is ~1, so the added mean is ~ s * mean(c) = 0.5
     assert abs(t.mean() - 0.5) < 0.05
+
+
+def test_conductor_share_redraws_that_share_as_metals():
+    from lumimvs.render.fresnel import metal_channels, normal_reflectance
+    from lumimvs.render.sampling import sample_points_with_fresnel
+
+    plain = sample_points(np.random.default_rng(5), 20000, RIG)
+    cfg = SamplingConfig(conductor_share=0.3, conductor_rho_s_range=(0.5, 1.0))
+    pts, fres = sample_points_with_fresnel(np.random.default_rng(5), 20000, RIG, cfg)
+    np.testing.assert_array_equal(plain.normal, pts.normal)  # only the materials are redrawn
+    metal = fres.eta > 0
+    assert abs(metal.mean() - 0.3) < 0.015
+    table = {tuple(v) for v in metal_channels().astype(np.float32)}
+    assert {tuple(v) for v in np.stack([fres.eta, fres.k], 1)[metal].astype(np.float32)} == table  # all 30, none else
+    assert pts.rho_d[metal].max() <= 0.05 and pts.rho_s[metal].min() >= 0.5
+    np.testing.assert_array_equal(pts.alpha_x, plain.alpha_x)  # no conductor_alpha_range: roughness as drawn
+    np.testing.assert_array_equal(pts.rho_s[~metal], plain.rho_s[~metal])
+    assert np.all(fres.f0[~metal] == 0.04) and np.all(fres.k[~metal] == 0)
+    # Schlick's variant: the same metals' normal reflectance as F0, no complex IOR
+    cfg_s = SamplingConfig(conductor_share=0.3, conductor_fresnel="schlick", conductor_alpha_range=(0.05, 0.2))
+    pts_s, fres_s = sample_points_with_fresnel(np.random.default_rng(5), 20000, RIG, cfg_s)
+    schlick = fres_s.f0 != 0.04
+    assert abs(schlick.mean() - 0.3) < 0.015 and np.all(fres_s.eta == 0)
+    assert np.all(np.isin(fres_s.f0[schlick].astype(np.float32), normal_reflectance(*metal_channels().T).astype(np.float32)))
+    assert pts_s.alpha_y[schlick].min() >= 0.05 and pts_s.alpha_y[schlick].max() <= 0.2
+    with pytest.raises(ValueError, match="sample_points_with_fresnel"):
+        sample_points(np.random.default_rng(5), 10, RIG, cfg)
+
+
+def test_exact_dielectric_share_draws_iors_in_the_range():
+    from lumimvs.render.sampling import sample_points_with_fresnel
+
+    cfg = SamplingConfig(conductor_share=0.2, exact_dielectric_share=0.5, dielectric_ior_range=(1.3, 1.8))
+    _, fres = sample_points_with_fresnel(np.random.default_rng(9), 20000, RIG, cfg)
+    metal, exact = fres.k > 0, (fres.eta > 0) & (fres.k == 0)
+    assert abs(metal.mean() - 0.2) < 0.015 and abs(exact.mean() - 0.8 * 0.5) < 0.015
+    assert fres.eta[exact].min() >= 1.3 and fres.eta[exact].max() <= 1.8
+    assert abs(fres.eta[exact].mean() - 1.55) < 0.01  # uniform
+
+
+def test_batch_with_conductors_renders_their_fresnel():
+    from lumimvs.render.fresnel import Fresnel
+
+    cfg = SamplingConfig(conductor_share=1.0, cluster_size=4)
+    batch = sample_training_batch(RIG, 12, np.random.default_rng(2), cfg)
+    assert np.all(batch.fresnel.k > 0)
+    for c in range(3):  # a cluster shares its anchor's metal
+        assert len({(batch.fresnel.eta[i], batch.fresnel.k[i]) for i in range(4 * c, 4 * c + 4)}) == 1
+    both = Fresnel.concat([batch.fresnel, batch.fresnel])
+    pts = batch.points.take(np.r_[np.arange(12), np.arange(12)])
+    want = render_lumitexels(pts, RIG, np.concatenate([batch.theta[:, 0], batch.theta[:, 1]]), fresnel=both)
+    np.testing.assert_array_equal(batch.lumitexels, np.stack([want[:12], want[12:]], 1))
+    # a metal is ~20 x brighter at normal incidence than Schlick at 0.04 with the same scale
+    plain = render_lumitexels(pts, RIG, np.concatenate([batch.theta[:, 0], batch.theta[:, 1]]))
+    assert np.median(want.max(1) / np.maximum(plain.max(1), 1e-12)) > 5
+    # the default keeps its stream: the same batch as without the options
+    a = sample_training_batch(RIG, 8, np.random.default_rng(4))
+    b = sample_training_batch(RIG, 8, np.random.default_rng(4), SamplingConfig(conductor_share=0.0))
+    np.testing.assert_array_equal(a.lumitexels, b.lumitexels)
+    assert a.fresnel is None

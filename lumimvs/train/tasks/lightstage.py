@@ -39,7 +39,9 @@ def sampling_config(cfg: TrainConfig) -> SamplingConfig:
                           cluster_size=int(cfg.cluster_size), cluster_radius=float(cfg.cluster_radius),
                           led_gain_sigma=float(cfg.led_gain_sigma), view_gain_sigma=float(cfg.view_gain_sigma),
                           interreflection=float(cfg.interreflection),
-                          interreflection_strength=float(cfg.interreflection_strength))
+                          interreflection_strength=float(cfg.interreflection_strength),
+                          conductor_share=float(cfg.conductor_share), conductor_fresnel=str(cfg.conductor_fresnel),
+                          exact_dielectric_share=float(cfg.exact_dielectric_share))
 
 
 class LightstageTask(Task):
