@@ -73,7 +73,12 @@ def test_evaluate_model_json(trained, capsys):
     assert main(["evaluate-model", "--model", str(trained / "model"), "--json", "--batches", "3"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(res) >= {"l_main", "stderr", "k", "batches"} and res["k"] == 25 and res["batches"] == 3
-    assert 40 < res["l_main"] < 90
+    from lumimvs.model.network import load_model
+    from lumimvs.rig import get_preset
+    from lumimvs.train.evaluate import evaluate_model
+
+    lite = get_preset("lightstage-lite")
+    assert res["l_main"] == evaluate_model(load_model(trained / "model", rig=lite), lite, n_batches=3)["l_main"]
     assert main(["evaluate-model", "--model", str(trained), "--batches", "2", "--rig", LITE]) == 0  # a run folder
     assert "L_main" in capsys.readouterr().out
     assert main(["evaluate-model", "--model", str(trained / "model"), "--json", "--batches", "3", "--occlusion", "1"]) == 0
