@@ -27,7 +27,7 @@ demo: $(STAMP)
 	$(BIN)/lumimvs demo --out out/demo
 
 test: $(STAMP) $(MITSUBA)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=30
 
 # The edit-test loop: everything but the end-to-end runs marked slow.
 test-fast: $(STAMP)
