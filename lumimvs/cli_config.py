@@ -24,7 +24,7 @@ from typing import Any, Literal, NamedTuple
 
 import click
 
-from lumimvs.cli_types import finite
+from lumimvs.cli_types import FiniteFloat
 
 
 @functools.cache
@@ -79,11 +79,18 @@ def _hints(cls: type) -> dict[str, Any]:
         return out
 
 
+class AnyFinite(FiniteFloat):
+    """A finite float without bounds, whose help states no range (click's would read ``x<=None``)."""
+
+    def _describe_range(self) -> str:
+        return ""
+
+
 def _scalar(tp) -> click.ParamType | None:
     """The click type of a scalar annotation; floats are finite (click's FLOAT takes NaN and inf)."""
     if tp is bool:
         return None
-    return {int: click.INT, float: finite(), str: click.STRING, Path: click.Path(path_type=Path)}.get(tp)
+    return {int: click.INT, float: AnyFinite(), str: click.STRING, Path: click.Path(path_type=Path)}.get(tp)
 
 
 def type_kwargs(tp) -> dict[str, Any] | None:
@@ -142,8 +149,10 @@ class ConfigOptions:
     only ones kept. ``prefix``: prepended to the argument names, so two dataclasses with a field of
     the same name can decorate one command. ``overrides``: ``{field: {...}}`` of ``click.option``
     keyword arguments (``type`` for bounds, ``metavar``, ``help``) plus ``aliases`` (names shown
-    before the field's own, e.g. an existing short name); a field's ``metadata["cli"]`` is read the
-    same way. The help is the docstring's first sentence (``full_help``: all of it), after
+    before the field's own, e.g. an existing short name; a flag's come after its ``--x/--no-x``, as
+    pairs ``"--a/--no-a"`` or a lone negative ``" /--no-a"``) and ``name`` (the option's own name
+    instead of the field's, where two dataclasses of one command share a field name); a field's
+    ``metadata["cli"]`` is read the same way. The help is the docstring's first sentence (``full_help``: all of it), after
     ``help_prefix``. A field of a type with no option is, with
     ``unknown="skip"``, listed in ``skipped``; with ``unknown="str"`` it is taken as a string
     (listed in ``as_string``)."""
@@ -174,10 +183,11 @@ class ConfigOptions:
     def _option(f: dataclasses.Field, prefix: str, kw: dict, over: dict, help_text: str) -> Option:
         """The option of field ``f`` from its type's arguments ``kw`` and the field's overrides."""
         over = dict(over)
-        name = option_name(f.name)
-        decls = [*over.pop("aliases", ()), name]
-        if kw.pop("flag", False):
-            decls = [f"{name}/--no-{name[2:]}"]
+        name = over.pop("name", None) or option_name(f.name)
+        aliases = list(over.pop("aliases", ()))
+        decls = [*aliases, name]
+        if kw.pop("flag", False):  # the field's own pair first: ``flag`` names it in messages
+            decls = [f"{name}/--no-{name[2:]}", *aliases]
         kwargs = {"default": None, "show_default": _shown_default(f), "help": help_text, **kw, **over}
         return Option(f.name, prefix + f.name, decls, kwargs)
 
@@ -221,3 +231,15 @@ def with_values(d: dict[str, Any], values: dict[str, Any]) -> dict[str, Any]:
         old = out.get(key)
         out[key] = {**old, **val} if isinstance(old, dict) and isinstance(val, dict) else val
     return out
+
+
+def build(cls: type, values: dict[str, Any]):
+    """``cls(**values)`` from the options' values; a ``LumimvsError`` of the config's own checks
+    (``__post_init__``: a rule over several fields, or one no option type states) is a usage error,
+    like a value an option's type refuses."""
+    from lumimvs.errors import LumimvsError
+
+    try:
+        return cls(**values)
+    except LumimvsError as e:
+        raise click.UsageError(str(e)) from None

@@ -1,4 +1,7 @@
-"""CLI: ``lumimvs simulate`` and ``lumimvs capture check``."""
+"""CLI: ``lumimvs simulate`` and ``lumimvs capture check``.
+
+``simulate``'s options of ``SimulateConfig`` fields are generated (``lumimvs.cli_config``): a field
+added with a docstring is an option, its docstring the help."""
 
 from __future__ import annotations
 
@@ -7,7 +10,9 @@ from pathlib import Path
 
 import click
 
-from lumimvs.cli_types import OUT_DIR, SCALE, VIEWS
+from lumimvs.capture.simulate import SimulateConfig
+from lumimvs.cli_config import ConfigOptions, build, field_docs, help_text
+from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE, SCALE, VIEWS
 
 
 def register(cli: click.Group) -> None:
@@ -15,24 +20,35 @@ def register(cli: click.Group) -> None:
     cli.add_command(capture)
 
 
+#: Types and names of ``SimulateConfig``'s options.
+SIMULATE_OPTIONS = {
+    "scene": {"help": help_text(field_docs(SimulateConfig)["scene"]) + " See --list-scenes."},
+    "rig": {"metavar": "PRESET|RIG.json"},
+    "scale": {"type": SCALE},
+    "views": {"type": VIEWS},
+    "pattern_file": {"type": click.Path(dir_okay=False)},
+    "file_type": {"type": click.Choice(["png", "tiff"])},
+    "bit_depth": {"type": click.Choice(["8", "16"])},  # a string: made an int in the command
+    "full_well": {"type": POSITIVE, "metavar": "E"},
+    "read_noise": {"type": NON_NEGATIVE, "metavar": "E"},
+    "shadow_cell_mm": {"type": NON_NEGATIVE, "metavar": "MM"},
+    "supersample": {"type": click.IntRange(1, 16)},
+    "exposure_headroom": {"type": POSITIVE},
+    "seed": {"type": click.IntRange(min=0)},
+    "chunk": {"type": click.IntRange(min=1)},
+}
+#: ``simulate``'s options of ``SimulateConfig`` fields; ``patterns`` (a comma-separated list whose
+#: default follows --model) and the renderer's (which --quick changes) are written out below.
+SIMULATE = ConfigOptions(SimulateConfig, exclude=("patterns", "renderer", "spp", "max_depth"),
+                         overrides=SIMULATE_OPTIONS)
+
+
 @click.command()
-@click.option("--scene", default=None, help="Built-in scene name or scene.json (default: glossy-blob). See --list-scenes.")
-@click.option("--rig", "rig_spec", default="lightstage-paper", show_default=True, help="Rig preset or rig.json.")
-@click.option("--model", default=None, help="Model folder whose patterns the 'model' set photographs.")
+@SIMULATE
 @click.option("--patterns", default=None, help="Comma-separated sets: model, fullon, faces, matrix "
               "(default: model,fullon,faces with --model, else fullon,faces).")
-@click.option("--pattern-file", default=None, type=click.Path(dir_okay=False), help=".npy (m, LEDs) matrix for the 'matrix' set.")
-@click.option("--views", type=VIEWS, default=None, help="Turntable views (default: the rig's, 24 for the presets).")
-@click.option("--scale", type=SCALE, default=0.125, show_default=True, help="Camera resolution scale in (0, 1] (0.125 = 512x375).")
-@click.option("--file-type", type=click.Choice(["png", "tiff"]), default="png", show_default=True)
-@click.option("--bit-depth", type=click.Choice(["8", "16"]), default="16", show_default=True)
-@click.option("--no-noise", is_flag=True, help="No camera noise.")
-@click.option("--no-shadows", is_flag=True, help="No self-shadowing.")
-@click.option("--exact-shadows", is_flag=True, help="One shadow ray per LED instead of per LED cell (slow).")
-@click.option("--supersample", type=click.IntRange(1, 16), default=2, show_default=True, help="Sub-pixel rays per axis at object edges.")
-@click.option("--supersample-all", is_flag=True,
-              help="Supersample every object pixel, not only the edges (a pixel integrates its area; slower).")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--exact-shadows", is_flag=True, help="One shadow ray per LED instead of per LED cell (slow; "
+              "--shadow-cell-mm 0).")
 @click.option("--renderer", type=click.Choice(["lumimvs", "mitsuba"]), default="lumimvs", show_default=True,
               help="Who renders the photos: our simulator, or Mitsuba 3 (an independent path tracer; "
               "pip install 'lumimvs[mitsuba]'). The ground truth is ours either way.")
@@ -44,12 +60,10 @@ def register(cli: click.Group) -> None:
 @click.option("--out", type=OUT_DIR, default=None, help="Capture folder to write.")
 @click.option("--overwrite", is_flag=True, help="Re-render every view (default: skip finished views).")
 @click.option("--list-scenes", is_flag=True, help="List the built-in scenes and exit.")
-def simulate(scene, rig_spec, model, patterns, pattern_file, views, scale, file_type, bit_depth, no_noise, no_shadows,
-             exact_shadows, supersample, supersample_all, seed, renderer, spp, max_depth, quick, out, overwrite,
-             list_scenes):
+def simulate(patterns, exact_shadows, renderer, spp, max_depth, quick, out, overwrite, list_scenes, **params):
     """Photograph a scene in the virtual lightstage: a capture folder plus ground truth."""
-    from lumimvs.capture.scenes import BUILTIN_SCENES, DEFAULT_SCENE
-    from lumimvs.capture.simulate import SimulateConfig, run
+    from lumimvs.capture.scenes import BUILTIN_SCENES
+    from lumimvs.capture.simulate import run
     from lumimvs.errors import LumimvsError
 
     if list_scenes:
@@ -58,20 +72,30 @@ def simulate(scene, rig_spec, model, patterns, pattern_file, views, scale, file_
         return
     if out is None:
         raise LumimvsError("--out is required")
+    fields = SIMULATE.take(params)
     if quick:  # options given on the command line win
-        given = click.get_current_context().get_parameter_source
-        views = views if given("views").name == "COMMANDLINE" else 4
-        if given("scale").name != "COMMANDLINE":
-            scale = 0.125 if renderer == "mitsuba" else 1 / 32
-        if given("spp").name != "COMMANDLINE":
+        fields.setdefault("views", 4)
+        fields.setdefault("scale", 0.125 if renderer == "mitsuba" else 1 / 32)
+        if click.get_current_context().get_parameter_source("spp").name != "COMMANDLINE":
             spp = 16
-    sets = tuple(patterns.split(",")) if patterns else (("model", "fullon", "faces") if model else ("fullon", "faces"))
-    cfg = SimulateConfig(scene=scene or DEFAULT_SCENE, rig=rig_spec, scale=scale, views=views, patterns=sets, model=model,
-                         pattern_file=pattern_file, file_type=file_type, bit_depth=int(bit_depth), noise=not no_noise,
-                         shadows=not no_shadows, shadow_cell_mm=0.0 if exact_shadows else 80.0, supersample=supersample,
-                         supersample_all=supersample_all, seed=seed, renderer=renderer, spp=spp, max_depth=max_depth)
+    cfg = build(SimulateConfig, {**fields, **_derived(fields, patterns, exact_shadows),
+                                 "renderer": renderer, "spp": spp, "max_depth": max_depth})
     path = run(cfg, out, overwrite=overwrite)
     click.echo(f"wrote {path}")
+
+
+def _derived(fields: dict, patterns: str | None, exact_shadows: bool) -> dict:
+    """The ``SimulateConfig`` values of the options that are no field: the pattern sets (``--patterns``,
+    default by ``--model``), ``shadow_cell_mm`` of ``--exact-shadows``, ``bit_depth`` as a number."""
+    out = {"patterns": tuple(patterns.split(",")) if patterns else
+           (("model", "fullon", "faces") if fields.get("model") else ("fullon", "faces"))}
+    if exact_shadows:
+        if "shadow_cell_mm" in fields:
+            raise click.UsageError("give either --exact-shadows or --shadow-cell-mm, not both")
+        out["shadow_cell_mm"] = 0.0
+    if "bit_depth" in fields:
+        out["bit_depth"] = int(fields["bit_depth"])
+    return out
 
 
 @click.group()

@@ -1,4 +1,8 @@
-"""CLI: ``lumimvs reconstruct`` and ``lumimvs evaluate``."""
+"""CLI: ``lumimvs reconstruct`` and ``lumimvs evaluate``.
+
+``reconstruct``'s feature and PatchMatch options are generated from ``FeatureConfig`` and
+``PatchMatchConfig`` (``lumimvs.cli_config``): a field added with a docstring is an option, its
+docstring the help; the tables below give bounds and the names older than the generator."""
 
 from __future__ import annotations
 
@@ -7,9 +11,45 @@ from pathlib import Path
 
 import click
 
-from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, PCA, POSITIVE
-from lumimvs.features.commands import BLUR_HELP, MEASUREMENT_BLUR
-from lumimvs.features.registry import MethodChoice
+from lumimvs.cli_config import ConfigOptions, build
+from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE, finite
+from lumimvs.features.commands import FEATURE_OPTIONS
+from lumimvs.features.transform import FeatureConfig
+from lumimvs.mvs.config import PatchMatchConfig
+
+#: Types and names of ``PatchMatchConfig``'s options: the bounds of its checks (``__post_init__``;
+#: the rules over several fields stay there) and the names older than the generated ones.
+PATCHMATCH_OPTIONS = {
+    **{f: {"type": POSITIVE, "metavar": "MM"} for f in ("depth_min", "depth_max")},
+    **{f: {"metavar": "X Y Z"} for f in ("working_volume_min", "working_volume_max")},
+    "window_radius": {"type": click.IntRange(0, 32)},
+    "window_step": {"type": click.IntRange(1, 16)},
+    "sigma_color": {"type": POSITIVE},
+    # the docstring's first sentence leaves out what None (the default) means on the command line
+    "mean_sigma": {"type": NON_NEGATIVE, "help": "Window-mean term of the cost, relative to the image RMS; 0: NCC "
+                   "only (COLMAP). Default: 0.5 for learned features, 0 for photos."},
+    **{f: {"type": finite(0, 180), "metavar": "DEG"} for f in ("min_triangulation_angle", "filter_min_triangulation_angle")},
+    "num_iterations": {"type": click.IntRange(0, 1000), "aliases": ["--iterations"]},
+    "geom_consistency": {"aliases": [" /--no-geom"]},
+    "geom_num_iterations": {"type": click.IntRange(0, 1000), "aliases": ["--geom-iterations"]},
+    **{f: {"type": NON_NEGATIVE} for f in ("geom_consistency_regularizer", "geom_consistency_max_cost",
+                                           "filter_geom_consistency_max_cost", "depth_perturbation",
+                                           "normal_perturbation", "min_variance")},
+    "filter_min_num_consistent": {"type": click.IntRange(min=0)},
+    "num_source_views": {"type": click.IntRange(1, 359), "aliases": ["--source-views"]},
+    "top_k_views": {"type": click.IntRange(min=1)},
+    "view_selection": {"type": click.Choice(["hypothesis", "pixel"])},
+    "cost_truncation": {"type": POSITIVE},
+    "propagation_distances": {"type": click.IntRange(min=1), "metavar": "PX"},
+    "chunk_size": {"type": click.IntRange(min=1)},
+    "seed": {"type": click.IntRange(min=0), "name": "--patchmatch-seed"},  # FeatureConfig has a seed too
+}
+#: ``reconstruct``'s PatchMatch options: every ``PatchMatchConfig`` field but the unused one.
+PATCHMATCH = ConfigOptions(PatchMatchConfig, prefix="patchmatch_", exclude=("incident_angle_sigma",),
+                           overrides=PATCHMATCH_OPTIONS)
+#: ``reconstruct``'s feature options: every ``FeatureConfig`` field, as ``lumimvs features`` has them.
+FEATURES = ConfigOptions(FeatureConfig, prefix="features_",
+                         overrides={**FEATURE_OPTIONS, "seed": {**FEATURE_OPTIONS["seed"], "name": "--feature-seed"}})
 
 
 def executor_options(f):
@@ -31,56 +71,22 @@ def register(cli: click.Group) -> None:
 @click.command()
 @click.argument("capture", type=click.Path(path_type=Path))
 @click.option("--out", type=OUT_DIR, required=True, help="Reconstruction folder.")
-@click.option("--method", type=MethodChoice(), default="features", show_default=True,
-              help="Feature method (lumimvs.features.registry).")
-@click.option("--model", default=None, help="Model folder (features method).")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-@click.option("--pca", "pca_components", type=PCA, default=4, show_default=True, help="PCA channels kept.")
-@click.option("--measurement-blur", type=MEASUREMENT_BLUR, default=0.0, show_default=True, metavar="PX|auto",
-              help=BLUR_HELP)
-@click.option("--window-radius", type=click.IntRange(0, 32), default=None, help="PatchMatch window radius (COLMAP default 5).")
-@click.option("--window-step", type=click.IntRange(1, 16), default=None, help="PatchMatch window step (lumimvs default 2, COLMAP 1).")
-@click.option("--iterations", type=click.IntRange(0, 1000), default=None, help="PatchMatch iterations (COLMAP default 5).")
-@click.option("--source-views", type=click.IntRange(1, 359), default=None, help="PatchMatch source views per view (lumimvs default 6).")
-@click.option("--top-k-views", type=click.IntRange(min=1), default=None,
-              help="Mean of the k best per-source costs (lumimvs default 3; the brushed torus prefers all of them, "
-                   "the other scenes 3: docs/results.md).")
-@click.option("--view-selection", type=click.Choice(["hypothesis", "pixel"]), default=None,
-              help="Whose k best sources count: each hypothesis' own (default) or the pixel's current hypothesis'.")
-@click.option("--cost-truncation", type=POSITIVE, default=None,
-              help="Clamp each source's cost at this before the mean (default: no clamp).")
-@click.option("--mean-sigma", type=NON_NEGATIVE, default=None,
-              help="Window-mean term of the cost, relative to the image RMS; 0: NCC only (COLMAP). "
-                   "Default: 0.5 for learned features, 0 for photos.")
-@click.option("--geom-iterations", type=click.IntRange(0, 1000), default=None,
-              help="Iterations of the geometric pass (default: --iterations, as COLMAP); 2 takes 0.4 x the time "
-                   "for ~0.5 points of completeness (docs/results.md).")
-@click.option("--no-geom", is_flag=True, help="Skip the geometric-consistency pass.")
+@FEATURES
+@PATCHMATCH
 @click.option("--adapt", "adapt_rounds", type=click.IntRange(1, 20), is_flag=False, flag_value=1, default=None,
               metavar="[ROUNDS]", help="Then adapt the network to this capture (self-supervised, on its confident "
               "points) and reconstruct again, ROUNDS times (default 1): OUT/adapt/points.ply (layout: lumimvs/adapt/run.py).")
 @click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
 @executor_options
-def reconstruct(capture, out, method, model, device, pca_components, measurement_blur, window_radius, window_step, iterations, source_views, top_k_views,
-                view_selection, cost_truncation, mean_sigma, geom_iterations, no_geom, adapt_rounds, overwrite,
-                executor, address, task_threads):
+def reconstruct(capture, out, adapt_rounds, overwrite, executor, address, task_threads, **params):
     """Capture -> features -> PatchMatch -> fusion: writes OUT/points.ply (object frame, mm).
 
     --method oracle matches view-invariant texture made from a simulated capture's ground truth:
     what the stereo itself reaches on the scene."""
-    from lumimvs.features.transform import FeatureConfig
-    from lumimvs.mvs.patchmatch import PatchMatchConfig
     from lumimvs.pipeline import ReconstructConfig, run
 
-    given = {"window_radius": window_radius, "window_step": window_step, "num_iterations": iterations,
-             "num_source_views": source_views, "top_k_views": top_k_views, "view_selection": view_selection,
-             "cost_truncation": cost_truncation, "mean_sigma": mean_sigma, "geom_num_iterations": geom_iterations}
-    pm = {k: v for k, v in given.items() if v is not None}  # the rest: PatchMatchConfig's defaults
-    if no_geom:
-        pm["geom_consistency"] = False
-    cfg = ReconstructConfig(features=FeatureConfig(method=method, model=model, device=device,
-                                                   pca_components=pca_components, measurement_blur=measurement_blur),
-                            patchmatch=PatchMatchConfig(**pm))
+    cfg = ReconstructConfig(features=build(FeatureConfig, FEATURES.take(params)),
+                            patchmatch=build(PatchMatchConfig, PATCHMATCH.take(params)))
     from lumimvs import executors
 
     with executors.get_executor(executor, address, task_threads) as ex, executors.use(ex):

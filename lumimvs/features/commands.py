@@ -1,4 +1,5 @@
-"""CLI: ``lumimvs features``."""
+"""CLI: ``lumimvs features``; its options are generated from ``FeatureConfig`` (``lumimvs.cli_config``):
+a field added with a docstring is an option, its docstring the help."""
 
 from __future__ import annotations
 
@@ -7,8 +8,10 @@ from pathlib import Path
 
 import click
 
+from lumimvs.cli_config import ConfigOptions, build
 from lumimvs.cli_types import BATCH, NON_NEGATIVE, OUT_DIR, PCA
 from lumimvs.features.registry import MethodChoice
+from lumimvs.features.transform import FeatureConfig
 
 
 def register(cli: click.Group) -> None:
@@ -33,27 +36,32 @@ BLUR_HELP = ("Smooth the measurements over the object by a Gaussian of PX pixels
              "camera's; features/config.json records the noise found).")
 
 
+#: Types and names of ``FeatureConfig``'s options (``features``; ``reconstruct`` too): the bounds of
+#: ``FeatureConfig.validate`` and the names older than the generated ones.
+FEATURE_OPTIONS = {
+    "method": {"type": MethodChoice()},
+    "pca_components": {"type": PCA, "aliases": ["--pca"]},
+    "batch": {"type": BATCH},
+    "device": {"type": click.Choice(["auto", "cpu", "cuda"])},
+    "measurement_noise": {"type": NON_NEGATIVE, "metavar": "SIGMA"},
+    "measurement_blur": {"type": MEASUREMENT_BLUR, "metavar": "PX|auto", "help": BLUR_HELP},
+    "seed": {"type": click.IntRange(min=0)},
+}
+#: ``lumimvs features``'s options: every ``FeatureConfig`` field.
+FEATURES = ConfigOptions(FeatureConfig, overrides=FEATURE_OPTIONS)
+
+
 @click.command()
 @click.argument("capture", type=click.Path(path_type=Path))
 @click.option("--out", type=OUT_DIR, required=True, help="Reconstruction folder (features/ goes inside).")
-@click.option("--method", type=MethodChoice(), default="features", show_default=True,
-              help="Feature method (lumimvs.features.registry).")
-@click.option("--model", default=None, help="Model folder (features method).")
-@click.option("--pca", "pca_components", type=PCA, default=4, show_default=True, help="PCA channels kept.")
-@click.option("--measurement-blur", type=MEASUREMENT_BLUR, default=0.0, show_default=True, metavar="PX|auto",
-              help=BLUR_HELP)
-@click.option("--batch", type=BATCH, default=16384, show_default=True, help="Pixels per network pass.")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-@click.option("--mask-saturated", is_flag=True, help="Leave saturated pixels (a PNG photo at its maximum) out of the "
-              "object masks (default: keep them; they are counted in features/config.json either way).")
+@FEATURES
 @click.option("--overwrite", is_flag=True, help="Recompute even if the feature maps exist (a rerun refuses maps made "
               "from another capture, model or settings without it).")
-def features(capture, out, method, model, pca_components, measurement_blur, batch, device, mask_saturated, overwrite):
+def features(capture, out, overwrite, **params):
     """Turn a capture into per-view feature maps (learned transform + PCA, or a baseline image)."""
-    from lumimvs.features.transform import FeatureConfig, run
+    from lumimvs.features.transform import run
 
-    path = run(FeatureConfig(method=method, model=model, pca_components=pca_components, batch=batch, device=device,
-                             measurement_blur=measurement_blur, mask_saturated=mask_saturated), capture, out, overwrite=overwrite)
+    path = run(build(FeatureConfig, FEATURES.take(params)), capture, out, overwrite=overwrite)
     sat = json.loads((path / "config.json").read_text()).get("saturated_pixels", {})
     if sat.get("total"):
         click.echo(f"note: {sat['total']} saturated object pixels "
