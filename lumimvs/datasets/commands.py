@@ -1,4 +1,10 @@
-"""``lumimvs diligent ...``: DiLiGenT-MV data (real or virtual), training for it, reconstruction."""
+"""``lumimvs diligent ...``: DiLiGenT-MV data (real or virtual), training for it, reconstruction.
+
+The options of ``synth``, ``train`` and ``reconstruct`` that set a config field are generated from
+``SynthConfig``, ``DiligentTrainConfig`` and ``DiligentReconstructConfig`` (with the PatchMatch
+fields it had options for; ``lumimvs.cli_config``). Those configs leave some fields undocumented:
+their help is the same-named field's docstring of ``TrainConfig`` / ``SimulateConfig``, or written
+out in the tables below."""
 
 from __future__ import annotations
 
@@ -7,7 +13,76 @@ from pathlib import Path
 
 import click
 
-from lumimvs.cli_types import OUT_DIR, PCA, POSITIVE, finite
+from lumimvs.capture.simulate import SimulateConfig
+from lumimvs.cli_config import ConfigOptions, build, field_docs, help_text
+from lumimvs.cli_types import BATCH, NON_NEGATIVE, OUT_DIR, PCA, POSITIVE, finite
+from lumimvs.datasets.diligent_synth import SynthConfig
+from lumimvs.datasets.diligent_train import DiligentTrainConfig
+from lumimvs.datasets.measurements import MEASUREMENTS
+from lumimvs.datasets.reconstruct import DiligentReconstructConfig
+from lumimvs.mvs.config import PatchMatchConfig
+from lumimvs.train.config import TrainConfig
+
+
+def _help_from(cls: type, names) -> dict:
+    """``{field: {"help": ...}}``: the docstrings of ``cls``'s fields ``names``, for the same-named
+    fields of a config that documents none."""
+    docs = field_docs(cls)
+    return {f: {"help": help_text(docs[f])} for f in names}
+
+
+#: ``diligent synth``: types, and help for the fields SynthConfig leaves undocumented.
+SYNTH_OPTIONS = {
+    "scene": {"type": click.STRING, "help": "Built-in scene or scene JSON."},  # the field takes a dict too
+    "views": {"type": click.IntRange(2, 99)},
+    "distance_mm": {"type": POSITIVE, "metavar": "MM"},
+    "fill": {"type": finite(0, 1, min_open=True)},
+    "full_well": {"type": POSITIVE, "metavar": "E", **_help_from(SimulateConfig, ["full_well"])["full_well"]},
+    "read_noise": {"type": NON_NEGATIVE, "metavar": "E", **_help_from(SimulateConfig, ["read_noise"])["read_noise"]},
+    "seed": {"type": click.IntRange(min=0)},
+    "headroom": {"type": POSITIVE},
+}
+SYNTH = ConfigOptions(SynthConfig, exclude=("width", "height"), overrides=SYNTH_OPTIONS)  # both: --size W H
+
+#: ``diligent train``: the bounds it had, and TrainConfig's docstrings for the fields
+#: DiligentTrainConfig leaves undocumented (the same settings of the same trainer).
+_TRAIN_HELP = _help_from(TrainConfig, ["steps_sensitive", "steps_insensitive", "steps_joint", "k", "lr", "lam",
+                                       "reg_kind", "noise_sigma", "seed", "checkpoint_every", "log_every",
+                                       "eval_batches", "device", "threads"])
+DILIGENT_TRAIN_OPTIONS = {
+    **{f: {"type": click.IntRange(min=0)} for f in ("steps_sensitive", "steps_insensitive", "steps_joint", "seed")},
+    "lights": {"type": click.IntRange(1, 96)},
+    **{f: {"type": click.IntRange(min=2)} for f in ("k", "eval_batches")},
+    **{f: {"type": click.IntRange(min=1)} for f in ("checkpoint_every", "log_every", "threads")},
+    "lr": {"type": POSITIVE},
+    "lam": {"type": NON_NEGATIVE},
+    "reg_kind": {"type": click.Choice(["fro", "l1", "rows"])},
+    "noise_sigma": {"type": finite(0, 1, max_open=True), "aliases": ["--noise"]},
+}
+DILIGENT_TRAIN = ConfigOptions(DiligentTrainConfig, exclude=("root", "object", "network"),
+                               overrides={f: {**_TRAIN_HELP.get(f, {}), **DILIGENT_TRAIN_OPTIONS.get(f, {})}
+                                          for f in {*_TRAIN_HELP, *DILIGENT_TRAIN_OPTIONS}})
+
+#: ``diligent reconstruct``: DiligentReconstructConfig's own fields, and the PatchMatch options it had
+#: (with its defaults, 4 sources and the best 2, shown).
+DILIGENT_RECONSTRUCT = ConfigOptions(DiligentReconstructConfig, exclude=("patchmatch", "fusion"), overrides={
+    "method": {"type": click.Choice(list(MEASUREMENTS)),  # its docstring names the code's table
+               "help": "features: the learned transform (needs --model); mean-photo: the baseline image."},
+    "pca_components": {"type": PCA, "aliases": ["--pca"], "help": "Feature channels kept by the PCA."},
+    "batch": {"type": BATCH, "help": "Pixels per network forward pass."},
+    "device": {"help": "auto (CUDA if available), cpu or cuda."},
+    "match_brightness": {"aliases": [" /--no-brightness-match"]},
+})
+_PM = DiligentReconstructConfig().patchmatch
+DILIGENT_PATCHMATCH = ConfigOptions(
+    PatchMatchConfig, prefix="patchmatch_", only=("window_radius", "num_iterations", "num_source_views", "top_k_views"),
+    overrides={
+        "window_radius": {"type": click.IntRange(0, 32)},
+        "num_iterations": {"type": click.IntRange(1, 1000), "aliases": ["--iterations"]},
+        "num_source_views": {"type": click.IntRange(1, 359), "aliases": ["--source-views"],
+                             "show_default": str(_PM.num_source_views)},
+        "top_k_views": {"type": click.IntRange(min=1), "aliases": ["--top-k"], "show_default": str(_PM.top_k_views)},
+    })
 
 _ROOT = click.option("--root", type=click.Path(path_type=Path), required=True,
                      help="DiLiGenT-MV root: the folder holding mvpmsData/ (or mvpmsData itself).")
@@ -24,23 +99,19 @@ def register(cli: click.Group) -> None:
     @diligent.command("synth")
     @click.option("--out", type=OUT_DIR, required=True, help="Root to write (ROOT/mvpmsData/<obj>PNG).")
     @_OBJECT
-    @click.option("--scene", default="glossy-blob", show_default=True, help="Built-in scene or scene JSON.")
     @click.option("--size", type=(click.IntRange(min=8), click.IntRange(min=8)), default=(612, 512), show_default=True,
                   metavar="W H", help="Photo size in pixels.")
-    @click.option("--views", type=click.IntRange(2, 99), default=20, show_default=True,
-                  help="Turntable views (the benchmark has 20; fewer for quick tests).")
-    @click.option("--no-noise", is_flag=True, help="Noise-free photos (only rounding to 16 bits).")
-    @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+    @SYNTH
     @click.option("--overwrite", is_flag=True, help="Replace an existing object folder.")
     @click.option("--quiet", is_flag=True, help="No progress bar.")
-    def synth(out, obj_name, scene, size, views, no_noise, seed, overwrite, quiet):
+    def synth(out, obj_name, size, overwrite, quiet, **params):
         """Photograph a built-in scene as a DiLiGenT-MV object (96 camera-fixed lights, turntable views)."""
-        from lumimvs.datasets.diligent_synth import SynthConfig, write_object
+        from lumimvs.datasets.diligent_synth import write_object
 
         stats = {}
-        cfg = SynthConfig(scene=scene, width=size[0], height=size[1], views=views, noise=not no_noise, seed=seed)
+        cfg = build(SynthConfig, {**SYNTH.take(params), "width": size[0], "height": size[1]})
         path = write_object(out, obj_name, cfg, overwrite=overwrite, progress=not quiet, stats=stats)
-        click.echo(f"wrote {path}: {views} views x 96 photos, {size[0]} x {size[1]}, scene {stats['scene']} "
+        click.echo(f"wrote {path}: {cfg.views} views x 96 photos, {size[0]} x {size[1]}, scene {stats['scene']} "
                    f"({stats['seconds']:.1f} s)")
 
     @diligent.command("show")
@@ -93,37 +164,23 @@ def register(cli: click.Group) -> None:
     @_OBJECT
     @click.option("--out", type=OUT_DIR, required=True, help="Run folder.")
     @click.option("--steps", type=click.IntRange(min=1), default=None,
-                  help="Total steps, split 1:1:3 over the phases like the paper (default 100K).")
-    @click.option("--lights", type=click.IntRange(1, 96), default=96, show_default=True,
-                  help="Lights used (a fixed farthest-point subset; the paper's sweep: 96 48 24 12 8 4).")
-    @click.option("--k", type=click.IntRange(min=2), default=25, show_default=True, help="Point pairs per batch.")
-    @click.option("--noise", type=finite(0, 1, max_open=True), default=0.05, show_default=True,
-                  help="Std of the multiplicative measurement noise.")
-    @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
-    @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda[:N].")
-    @click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads (default: PyTorch's).")
-    @click.option("--checkpoint-every", type=click.IntRange(min=1), default=1000, show_default=True)
-    @click.option("--log-every", type=click.IntRange(min=1), default=100, show_default=True)
-    @click.option("--eval-batches", type=click.IntRange(min=2), default=50, show_default=True,
-                  help="Held-out batches for the model card's L_main.")
+                  help="Total steps, split 1:1:3 over the phases like the paper (default 100K); --steps-sensitive, "
+                       "--steps-insensitive and --steps-joint override its split.")
+    @DILIGENT_TRAIN
     @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
     @click.option("--overwrite", is_flag=True, help="Delete the run in --out and start over.")
     @click.option("--quiet", is_flag=True, help="No progress bar.")
-    def train(root, obj_name, out, steps, lights, k, noise, seed, device, threads, checkpoint_every, log_every,
-              eval_batches, resume, overwrite, quiet):
+    def train(root, obj_name, out, steps, resume, overwrite, quiet, **params):
         """Train the raw-input network (all measurements into both branches, no pattern layer) on samples
         lit by this object's own calibrated lights and seen from its own cameras."""
-        from lumimvs.datasets.diligent_train import DiligentTrainConfig, run
+        from lumimvs.datasets.diligent_train import run
         from lumimvs.train.config import split_steps
 
         if resume and overwrite:
             raise click.UsageError("give either --resume or --overwrite, not both")
-        cfg = DiligentTrainConfig(root=str(root), object=obj_name, lights=lights, k=k, noise_sigma=noise, seed=seed,
-                                  device=device, threads=threads, checkpoint_every=checkpoint_every,
-                                  log_every=log_every, eval_batches=eval_batches)
-        if steps is not None:
-            for key, val in split_steps(steps).items():
-                setattr(cfg, key, val)
+        fields = DILIGENT_TRAIN.take(params)
+        split = split_steps(steps) if steps is not None else {}
+        cfg = build(DiligentTrainConfig, {**split, **fields, "root": str(root), "object": obj_name})
         try:
             run_dir = run(cfg, out, resume=resume, overwrite=overwrite, progress=not quiet)
         except KeyboardInterrupt:
@@ -139,37 +196,20 @@ def register(cli: click.Group) -> None:
     @_ROOT
     @_OBJECT
     @click.option("--out", type=OUT_DIR, required=True, help="Reconstruction folder.")
-    @click.option("--method", type=click.Choice(["features", "mean-photo"]), default="features", show_default=True,
-                  help="features: the learned transform (needs --model); mean-photo: the baseline image.")
-    @click.option("--model", default=None, help="Model or run folder of lumimvs diligent train.")
-    @click.option("--pca", "pca_components", type=PCA, default=4, show_default=True,
-                  help="Feature channels kept by the PCA.")
-    @click.option("--no-brightness-match", is_flag=True,
-                  help="Feed the photos as read, without matching their median brightness to the training samples'.")
-    @click.option("--window-radius", type=click.IntRange(0, 32), default=5, show_default=True)
-    @click.option("--iterations", type=click.IntRange(1, 1000), default=5, show_default=True)
-    @click.option("--source-views", type=click.IntRange(1, 359), default=4, show_default=True)
-    @click.option("--top-k", "top_k", type=click.IntRange(min=1), default=2, show_default=True,
-                  help="Multi-view cost: mean of the best K source costs.")
+    @DILIGENT_RECONSTRUCT
+    @DILIGENT_PATCHMATCH
     @click.option("--min-pixels", type=click.IntRange(min=1), default=None,
                   help="Fusion: pixels a point needs (min_num_pixels; default: lumimvs's fusion default).")
-    @click.option("--device", default="auto", show_default=True)
     @click.option("--overwrite", is_flag=True, help="Redo every stage.")
     @click.option("--quiet", is_flag=True)
-    def reconstruct(root, obj_name, out, method, model, pca_components, no_brightness_match, window_radius, iterations,
-                    source_views, top_k, min_pixels, device, overwrite, quiet):
+    def reconstruct(root, obj_name, out, min_pixels, overwrite, quiet, **params):
         """Photos -> images (features + PCA, or the mean photo) -> PatchMatch -> fusion -> OUT/points.ply."""
-        from lumimvs.datasets.reconstruct import DiligentReconstructConfig
         from lumimvs.datasets.reconstruct import reconstruct as run_rec
         from lumimvs.mvs.fusion import FusionConfig
-        from lumimvs.mvs.patchmatch import PatchMatchConfig
 
-        cfg = DiligentReconstructConfig(
-            method=method, model=model, pca_components=pca_components, device=device,
-            match_brightness=not no_brightness_match,
-            patchmatch=PatchMatchConfig(window_radius=window_radius, num_iterations=iterations,
-                                        num_source_views=source_views, top_k_views=top_k),
-            fusion=FusionConfig() if min_pixels is None else FusionConfig(min_num_pixels=min_pixels))
+        pm = build(PatchMatchConfig, {**_PM.to_dict(), **DILIGENT_PATCHMATCH.take(params)})
+        fusion = FusionConfig() if min_pixels is None else FusionConfig(min_num_pixels=min_pixels)
+        cfg = build(DiligentReconstructConfig, {**DILIGENT_RECONSTRUCT.take(params), "patchmatch": pm, "fusion": fusion})
         ply = run_rec(cfg, root, obj_name, out, overwrite=overwrite, progress=not quiet)
         doc = json.loads((Path(out) / "reconstruct.json").read_text())
         t = doc["timings"]
