@@ -61,7 +61,7 @@ def relative_noise(x: np.ndarray, mask: np.ndarray) -> float:
 #: ``AUTO_BLUR_NOISE``: the setting and the threshold measured on independent photos in
 #: docs/results.md, "Noise or physics, and smoothing the measurements".
 AUTO_BLUR_SIGMA = 1.0
-AUTO_BLUR_NOISE = 0.04
+AUTO_BLUR_NOISE = 0.03
 
 
 def auto_blur(views: list[tuple[np.ndarray, np.ndarray]]) -> dict:
