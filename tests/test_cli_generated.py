@@ -15,6 +15,7 @@ import types
 from pathlib import Path
 
 import pytest
+from click.testing import CliRunner
 
 from lumimvs.cli import main
 
@@ -450,3 +451,117 @@ def test_diligent_builds_the_config_it_built(command, argv, diff, kw, got, tmp_p
                          ids=[f"{c} {' '.join(r[0])}" for c, v in _DILIGENT.items() for r in v[3]])
 def test_diligent_refuses_what_it_refused(command, argv, option, reason, got, tmp_path, capsys):
     _check_refused([*_DILIGENT[command][0], str(tmp_path / "out"), *argv], option, reason, got, capsys)
+
+
+# ---------------------------------------------------------------------- the generated options themselves
+def _command(*names):
+    from lumimvs.cli import cli
+
+    cmd = cli
+    for name in names:
+        cmd = cmd.commands[name]
+    return cmd
+
+
+def _option_sets():
+    """``(command path, ConfigOptions, fields that are set by other options)`` of every converted command."""
+    from lumimvs.capture.commands import SIMULATE
+    from lumimvs.datasets.commands import DILIGENT_PATCHMATCH, DILIGENT_RECONSTRUCT, DILIGENT_TRAIN, SYNTH
+    from lumimvs.evaluate.commands import FEATURES as RECONSTRUCT_FEATURES
+    from lumimvs.evaluate.commands import PATCHMATCH
+    from lumimvs.features.commands import FEATURES
+
+    return [(("features",), FEATURES, ()), (("reconstruct",), RECONSTRUCT_FEATURES, ()),
+            (("reconstruct",), PATCHMATCH, ("incident_angle_sigma",)),
+            (("simulate",), SIMULATE, ("patterns", "renderer", "spp", "max_depth")),
+            (("diligent", "synth"), SYNTH, ("width", "height")),
+            (("diligent", "train"), DILIGENT_TRAIN, ("root", "object", "network")),
+            (("diligent", "reconstruct"), DILIGENT_RECONSTRUCT, ("patchmatch", "fusion")),
+            (("diligent", "reconstruct"), DILIGENT_PATCHMATCH, None)]
+
+
+#: Documented fields whose option keeps a written help (the docstring names code, or misses what the option means).
+WRITTEN_HELP = {("FeatureConfig", "measurement_blur"), ("PatchMatchConfig", "mean_sigma"), ("SimulateConfig", "scene"),
+                ("SynthConfig", "scene"), ("DiligentReconstructConfig", "method")}
+
+
+@pytest.mark.parametrize("path, opts, elsewhere", _option_sets(), ids=lambda v: " ".join(v) if isinstance(v, tuple) else None)
+def test_every_field_is_an_option_with_its_docstring_as_help(path, opts, elsewhere):
+    from lumimvs.cli_config import field_docs, help_text
+
+    assert opts.skipped == [] and opts.as_string == []
+    params = {p.name: p for p in _command(*path).params}
+    docs, cls = field_docs(opts.cls), opts.cls.__name__
+    for f in dataclasses.fields(opts.cls):
+        if f.name not in opts.options:
+            assert elsewhere is None or f.name in elsewhere, f"{cls}.{f.name} has no option"
+            continue
+        param = params[opts.options[f.name].dest]
+        assert param.help, f"{cls}.{f.name}: no help"
+        if f.name in docs and (cls, f.name) not in WRITTEN_HELP:
+            assert param.help == help_text(docs[f.name]), f"{cls}.{f.name}"
+
+
+@pytest.mark.parametrize("path", [("features",), ("reconstruct",), ("simulate",), ("diligent", "synth"),
+                                  ("diligent", "train"), ("diligent", "reconstruct")], ids=" ".join)
+def test_no_option_name_or_argument_is_used_twice(path):
+    params = _command(*path).params
+    names = [o for p in params for o in [*p.opts, *p.secondary_opts]]
+    assert len(names) == len(set(names))
+    assert len({p.name for p in params}) == len(params)
+
+
+def test_the_old_names_are_kept():
+    names = {o for p in _command("reconstruct").params for o in [*p.opts, *p.secondary_opts]}
+    assert names >= {"--iterations", "--source-views", "--top-k-views", "--pca", "--no-geom", "--geom-iterations",
+                     "--window-radius", "--window-step", "--view-selection", "--cost-truncation", "--mean-sigma",
+                     "--method", "--model", "--device", "--measurement-blur", "--adapt", "--overwrite", "--out",
+                     "--executor", "--address", "--task-threads"}
+    assert "--geom" not in names  # --no-geom is a lone negative alias
+    names = {o for p in _command("diligent", "reconstruct").params for o in [*p.opts, *p.secondary_opts]}
+    assert names >= {"--top-k", "--iterations", "--source-views", "--pca", "--no-brightness-match", "--min-pixels"}
+
+
+@pytest.mark.parametrize("argv, diff", [
+    (["--patchmatch-seed", "3", "--feature-seed", "4"], {"patchmatch.seed": 3, "features.seed": 4}),
+    (["--geom-consistency", "--no-filter", "--propagation-distances", "1", "--propagation-distances", "3"],
+     {"patchmatch.filter": False, "patchmatch.propagation_distances": [1, 3]}),
+    (["--depth-min", "100", "--depth-max", "900", "--working-volume-min", "-1", "-2", "-3"],
+     {"patchmatch.depth_min": 100.0, "patchmatch.depth_max": 900.0, "patchmatch.working_volume_min": [-1.0, -2.0, -3.0]}),
+    (["--batch", "64", "--measurement-noise", "0.01", "--mask-saturated", "--backend", "torch"],
+     {"features.batch": 64, "features.measurement_noise": 0.01, "features.mask_saturated": True,
+      "patchmatch.backend": "torch"}),
+], ids=lambda v: " ".join(v) if isinstance(v, list) else None)
+def test_reconstruct_new_options(argv, diff, got, tmp_path):
+    assert main(["reconstruct", "cap", "--out", str(tmp_path / "rec"), *argv]) == 0
+    assert got["cfg"] == _apply(_defaults("lumimvs.pipeline:ReconstructConfig"), diff)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["reconstruct", "cap", "--propagation-distances", "2"], "propagation_distances must be odd"),
+    (["reconstruct", "cap", "--depth-min", "100"], "give both depth_min and depth_max"),
+    (["reconstruct", "cap", "--backend", "nope"], "backend must be 'auto' or one of"),
+    (["simulate", "--exact-shadows", "--shadow-cell-mm", "10"], "give either --exact-shadows or --shadow-cell-mm"),
+])
+def test_a_configs_own_checks_are_usage_errors(argv, message, got, tmp_path, capsys):
+    _check_refused([*argv, "--out", str(tmp_path / "out")], "", message, got, capsys)
+
+
+def test_new_options_of_simulate_and_diligent(got, tmp_path):
+    assert main(["simulate", "--out", str(tmp_path / "a"), "--full-well", "500", "--shadow-cell-mm", "40", "--chunk", "64",
+                 "--exposure-headroom", "2", "--noise"]) == 0
+    assert got["cfg"] == _apply(_defaults("lumimvs.capture.simulate:SimulateConfig"), {
+        "patterns": ["fullon", "faces"], "full_well": 500.0, "shadow_cell_mm": 40.0, "chunk": 64, "exposure_headroom": 2.0})
+    assert main([*_DILIGENT["train"][0], str(tmp_path / "b"), "--steps", "10", "--steps-joint", "7", "--lr", "0.001",
+                 "--reg-kind", "l1"]) == 0
+    assert got["cfg"] == _apply(_defaults("lumimvs.datasets.diligent_train:DiligentTrainConfig"), {
+        "root": "r", "steps_sensitive": 2, "steps_insensitive": 2, "steps_joint": 7, "lr": 0.001, "reg_kind": "l1"})
+    assert main([*_DILIGENT["synth"][0], str(tmp_path / "c"), "--fill", "0.5", "--headroom", "1.2"]) == 0
+    assert got["cfg"] == _apply(_defaults("lumimvs.datasets.diligent_synth:SynthConfig"), {"fill": 0.5, "headroom": 1.2})
+    assert main([*_DILIGENT["reconstruct"][0], str(tmp_path / "d"), "--batch", "8", "--match-brightness"]) == 0
+    assert got["cfg"] == _apply(_defaults("lumimvs.datasets.reconstruct:DiligentReconstructConfig"), {"batch": 8})
+
+
+def test_an_unbounded_float_states_no_range():
+    out = CliRunner().invoke(_command("reconstruct"), ["--help"]).output
+    assert "None]" not in out and "--sigma-spatial" in out
