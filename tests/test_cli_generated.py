@@ -137,9 +137,10 @@ RECONSTRUCT = [
       'features.measurement_blur': 1.5},
      {'overwrite': False},
      ('serial', None, None)),
-    (['--measurement-blur', 'auto'], {'features.measurement_blur': 'auto'}, {'overwrite': False}, ('serial', None, None)),
-    (['--measurement-blur', 'AUTO'], {'features.measurement_blur': 'auto'}, {'overwrite': False}, ('serial', None, None)),
-    (['--measurement-blur', '0'], {}, {'overwrite': False}, ('serial', None, None)),
+    # since the default became 'auto' (recorded when it was 0): 'auto' is the default, 0 a change
+    (['--measurement-blur', 'auto'], {}, {'overwrite': False}, ('serial', None, None)),
+    (['--measurement-blur', 'AUTO'], {}, {'overwrite': False}, ('serial', None, None)),
+    (['--measurement-blur', '0'], {'features.measurement_blur': 0.0}, {'overwrite': False}, ('serial', None, None)),
     (['--method', 'oracle', '--iterations', '0', '--geom-iterations', '0', '--window-radius', '0'],
      {'features.method': 'oracle', 'patchmatch.window_radius': 0, 'patchmatch.num_iterations': 0,
       'patchmatch.geom_num_iterations': 0},
@@ -211,7 +212,8 @@ FEATURES = [
      {'method': 'fullon', 'model': 'm', 'pca_components': 3, 'batch': 100, 'device': 'cpu', 'measurement_blur': 2.0,
       'mask_saturated': True},
      {'overwrite': True}),
-    (['--measurement-blur', 'auto'], {'measurement_blur': 'auto'}, {'overwrite': False}),
+    (['--measurement-blur', 'auto'], {}, {'overwrite': False}),  # the default since it was recorded
+    (['--measurement-blur', '0'], {'measurement_blur': 0.0}, {'overwrite': False}),
     (['--method', 'oracle', '--batch', '1', '--pca', '1024'],
      {'method': 'oracle', 'pca_components': 1024, 'batch': 1},
      {'overwrite': False}),

@@ -141,10 +141,13 @@ def heldout_mask(xyz: np.ndarray, share: float, cell: float, seed: int) -> np.nd
     return draw[inverse] < share
 
 
-def gather_measurements(capture, corr: Correspondences, progress: bool = False) -> np.ndarray:
+def gather_measurements(capture, corr: Correspondences, progress: bool = False, blur: float = 0.0) -> np.ndarray:
     """``(P, V, C, m)`` float32: each point's measurements at its pixel in every consistent view (0
-    elsewhere), from ``capture.measurements(v, "model")``, the measurements ``features.transform``
-    runs the network on."""
+    elsewhere), from ``capture.measurements(v, "model")`` smoothed by ``blur`` px over the object
+    (``features.smoothing``): the measurements ``features.transform`` runs the network on."""
+    from lumimvs.features.smoothing import masked_gaussian
+    from lumimvs.features.transform import view_mask
+
     P, V = corr.ok.shape
     out = None
     for v in range(V):
@@ -152,6 +155,8 @@ def gather_measurements(capture, corr: Correspondences, progress: bool = False) 
         if len(idx) == 0:
             continue
         meas = capture.measurements(v, "model")  # (H, W, C, m)
+        if blur > 0:
+            meas = masked_gaussian(meas, view_mask(capture, v), blur)
         if out is None:
             out = np.zeros((P, V) + meas.shape[2:], np.float32)
         out[idx, v] = meas[corr.rows[idx, v], corr.cols[idx, v]]

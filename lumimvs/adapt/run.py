@@ -69,11 +69,20 @@ def _round_pairs(capture, src: Path, cfg: AdaptConfig, progress: bool):
     counts.update(train=int((~held).sum()), heldout=int(held.sum()))
     if counts["train"] < cfg.min_points or counts["heldout"] < max(cfg.min_points // 4, 2):
         return None, None, counts
-    meas = P.gather_measurements(capture, corr, progress)
+    meas = P.gather_measurements(capture, corr, progress, blur=_features_blur(src))
     theta = np.array([capture.theta(v) for v in range(capture.num_views)])
     radius = cfg.neighbour_radius * corr.footprint
     sets = [PairSet.build(meas[m], corr.ok[m], theta, corr.xyz[m], radius[m]) for m in (~held, held)]
     return sets[0], sets[1], counts
+
+
+def _features_blur(src: Path) -> float:
+    """The measurement smoothing (px) the features of the reconstruction in ``src`` were made with."""
+    doc = json.loads((src / "features" / "config.json").read_text())
+    if "measurement_blur" in doc:  # what "auto" found
+        return float(doc["measurement_blur"]["sigma"])
+    given = doc.get("config", {}).get("measurement_blur", 0.0)
+    return float(given) if isinstance(given, (int, float)) else 0.0
 
 
 def round_cfg(recon_cfg, model_dir: Path):

@@ -65,11 +65,12 @@ class FeatureConfig:
     """``auto`` (CUDA if available), ``cpu`` or ``cuda``."""
     measurement_noise: float = 0.0
     """Multiply the rebuilt measurements by N(1, sigma) (the paper's robustness study)."""
-    measurement_blur: float | str = 0.0
+    measurement_blur: float | str = "auto"
     """Smooth the rebuilt measurements over the object's pixels by a Gaussian of this many pixels
-    before the network (``lumimvs.features.smoothing``; 0: off, the paper's), or ``"auto"``: by
-    ``AUTO_BLUR_SIGMA`` if the capture's measured pixel noise is above ``AUTO_BLUR_NOISE``, else 0
-    (``smoothing.auto_blur``; what it found is in ``config.json``)."""
+    before the network (``lumimvs.features.smoothing``; 0: off, the paper's), or ``"auto"`` (the
+    default): by ``AUTO_BLUR_SIGMA`` if the capture's measured pixel noise is above
+    ``AUTO_BLUR_NOISE``, else 0 (``smoothing.auto_blur``; what it found is in ``config.json``).
+    Every capture of our own renderer stays below the threshold; a path tracer's photos do not."""
     seed: int = 0
     """Seed of ``measurement_noise`` and of the PCA subsample."""
     mask_saturated: bool = False

@@ -134,8 +134,8 @@ def test_finetune_lowers_the_heldout_loss_resumes_exactly_and_reproduces_feature
     card = {"rig_fingerprint": base.card["rig_fingerprint"], "adaptation": {"base_model": {
         "weights_sha256": base.card["weights_sha256"]}}}
     save_model(res.net, tmp_path / "adapted", card)
-    fdir = run_features(FeatureConfig(method="adapted-features", model=str(tmp_path / "adapted"), device="cpu"),
-                        cap_dir, tmp_path / "rec", progress=False)
+    fdir = run_features(FeatureConfig(method="adapted-features", model=str(tmp_path / "adapted"), device="cpu",
+                                      measurement_blur=0.0), cap_dir, tmp_path / "rec", progress=False)
     doc = json.loads((fdir / "config.json").read_text())
     assert doc["made_from"]["model_sha256"] == load_model(tmp_path / "adapted").card["weights_sha256"]
     v = 3
@@ -177,3 +177,18 @@ def test_too_few_points_warns_and_keeps_the_unadapted_features(lite, tmp_path, c
                                               patchmatch=PatchMatchConfig(window_radius=3, num_iterations=3)),
               AdaptConfig(min_views=4), progress=False)
     assert main(args + ["--method", "fullon", "--adapt"]) == 2
+
+
+def test_pairs_read_the_measurements_the_features_were_made_from(lite):
+    from lumimvs.adapt.pairs import gather_measurements
+    from lumimvs.features.smoothing import masked_gaussian
+    from lumimvs.features.transform import view_mask
+
+    root, model, cap_dir = lite
+    cap, corr, _ = _gt_pairs(cap_dir, FAST)
+    got = gather_measurements(cap, corr, blur=1.0)
+    for v in (0, 2):
+        idx = np.flatnonzero(corr.ok[:, v])
+        want = masked_gaussian(cap.measurements(v, "model"), view_mask(cap, v), 1.0)[corr.rows[idx, v], corr.cols[idx, v]]
+        np.testing.assert_array_equal(got[idx, v], want)
+    assert not np.array_equal(got, gather_measurements(cap, corr))

@@ -27,7 +27,8 @@ def model_capture(tmp_path_factory):
 
 def test_features_equal_the_network_on_rebuilt_measurements(model_capture):
     root, cap_dir = model_capture
-    fdir = run(FeatureConfig(model=str(root / "model"), pca_components=4), cap_dir, root / "rec", progress=False)
+    fdir = run(FeatureConfig(model=str(root / "model"), pca_components=4, measurement_blur=0.0), cap_dir, root / "rec",
+               progress=False)  # unsmoothed, as the independent path below reads them
     cap = load_capture(cap_dir)
     net = load_model(root / "model")
     pca = json.loads((fdir / "pca.json").read_text())
