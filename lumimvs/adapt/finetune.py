@@ -30,7 +30,8 @@ from lumimvs.train.trainer import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_ch
 
 #: ``TrainConfig`` fields that are ``SamplingConfig`` fields of the same name and meaning.
 _SAMPLING_FIELDS = ("occlusion", "metal_share", "max_pair_angle", "cluster_size", "cluster_radius", "led_gain_sigma",
-                    "view_gain_sigma", "interreflection", "interreflection_strength")
+                    "view_gain_sigma", "interreflection", "interreflection_strength", "conductor_share",
+                    "conductor_fresnel", "exact_dielectric_share")
 
 
 @dataclass

@@ -33,9 +33,13 @@ SAMPLER_OPTIONS = {
     "view_gain_sigma": {"type": NON_NEGATIVE, "metavar": "SIGMA", "aliases": ["--view-gain"]},
     "interreflection": {"type": SHARE},
     "interreflection_strength": {"type": NON_NEGATIVE},
+    "conductor_share": {"type": SHARE},
+    "conductor_fresnel": {},
+    "exact_dielectric_share": {"type": SHARE},
 }
 #: The sampler's domain-randomisation fields (printed by ``evaluate-model`` only when given).
-RANDOMISATION = ("led_gain_sigma", "view_gain_sigma", "interreflection", "interreflection_strength")
+RANDOMISATION = ("led_gain_sigma", "view_gain_sigma", "interreflection", "interreflection_strength", "conductor_share",
+                 "conductor_fresnel", "exact_dielectric_share")
 #: Bounds of ``TrainConfig``'s fields: those of ``TrainConfig.validate``.
 TRAIN_OPTIONS = {
     **SAMPLER_OPTIONS,

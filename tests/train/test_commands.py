@@ -78,7 +78,16 @@ def test_evaluate_model_json(trained, capsys):
     from lumimvs.train.evaluate import evaluate_model
 
     lite = get_preset("lightstage-lite")
-    assert res["l_main"] == evaluate_model(load_model(trained / "model", rig=lite), lite, n_batches=3)["l_main"]
+    net = load_model(trained / "model", rig=lite)
+    assert res["l_main"] == evaluate_model(net, lite, n_batches=3)["l_main"]
+    capsys.readouterr()
+    assert main(["evaluate-model", "--model", str(trained / "model"), "--json", "--batches", "3",
+                 "--conductor-share", "0.5", "--conductor-fresnel", "schlick"]) == 0
+    metal = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    from lumimvs.render.sampling import SamplingConfig
+
+    want = evaluate_model(net, lite, n_batches=3, sampling=SamplingConfig(conductor_share=0.5, conductor_fresnel="schlick"))
+    assert metal["l_main"] == want["l_main"] != res["l_main"] and metal["conductor_share"] == 0.5
     assert main(["evaluate-model", "--model", str(trained), "--batches", "2", "--rig", LITE]) == 0  # a run folder
     assert "L_main" in capsys.readouterr().out
     assert main(["evaluate-model", "--model", str(trained / "model"), "--json", "--batches", "3", "--occlusion", "1"]) == 0

@@ -368,9 +368,17 @@ def test_resume_with_a_missing_checkpoint_is_a_clear_error(tmp_path):
 
 def test_randomisation_fields_are_validated_by_name():
     for fld, val in (("led_gain_sigma", -0.1), ("view_gain_sigma", float("inf")), ("interreflection", 1.5),
-                     ("interreflection_strength", -1.0)):
+                     ("interreflection_strength", -1.0), ("conductor_share", 1.5), ("exact_dielectric_share", -0.1),
+                     ("conductor_fresnel", "spectral")):
         with pytest.raises(FormatError, match=fld):
             TrainConfig(**{fld: val}).validate()
+
+
+def test_fresnel_fields_reach_the_training_distribution():
+    from lumimvs.train.tasks.lightstage import sampling_config
+
+    s = sampling_config(TrainConfig(conductor_share=0.3, conductor_fresnel="schlick", exact_dielectric_share=0.2))
+    assert (s.conductor_share, s.conductor_fresnel, s.exact_dielectric_share) == (0.3, "schlick", 0.2)
 
 
 def test_frozen_patterns_stay_bit_identical_and_the_rest_trains(tmp_path, reference):
