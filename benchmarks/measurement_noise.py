@@ -1,0 +1,43 @@
+"""The pixel noise that ``--measurement-blur auto`` reads, for any number of captures.
+
+Per capture: ``lumimvs.features.smoothing.relative_noise`` of the rebuilt ``model`` measurements in
+views 0 and V/2 (the views ``auto`` reads), their median, and what ``auto`` would choose. Use it to
+see where a capture of your own rig stands against the threshold. Numbers: docs/results.md,
+"24 views, and smoothing when the photos are noisy".
+
+    python benchmarks/measurement_noise.py CAPTURE [CAPTURE ...] [--json OUT.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from lumimvs.capture.format import load_capture
+from lumimvs.features.smoothing import auto_blur
+from lumimvs.features.transform import view_mask
+
+
+def measure(root: Path) -> dict:
+    cap = load_capture(root)
+    views = sorted({0, cap.num_views // 2})
+    found = auto_blur([(cap.measurements(v, "model"), view_mask(cap, v)) for v in views])
+    return {"capture": str(root), "views": views, **found}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("captures", nargs="+", type=Path)
+    ap.add_argument("--json", type=Path, default=Path("measurement_noise.json"), help="where to write the rows")
+    args = ap.parse_args()
+    rows = [measure(c) for c in args.captures]
+    print("| capture | noise per view | median | auto |\n|---|---|---|---|")
+    for r in rows:
+        per = " / ".join(f"{x * 100:.2f} %" for x in r["per_view"])
+        print(f"| {r['capture']} | {per} | {r['noise'] * 100:.2f} % | {r['sigma']:g} px |")
+    args.json.write_text(json.dumps(rows, indent=1))
+    print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
