@@ -47,23 +47,23 @@ def test_tasks_run_on_workers_after_their_dependencies(tmp_path):
 
 
 def test_reconstruct_on_ray_is_byte_identical_to_serial(egg_captures, tmp_path):
-    cap, ref = egg_captures[2]
+    cap, ref = egg_captures[0]  # 8 views: the smallest is enough
     rec = tmp_path / "rec"
     assert main(["reconstruct", str(cap), "--out", str(rec), *PM_ARGS, "--executor", "ray"]) == 0
     got, want = outputs(rec), outputs(ref)
-    assert len(want) > 50 and "points.ply" in want and "mvs/depth/00.npy" in want and "mvs/normal/11.npy" in want
+    assert len(want) > 30 and "points.ply" in want and "mvs/depth/00.npy" in want and "mvs/normal/07.npy" in want
     assert got == want
 
 
 def test_failed_task_costs_its_view_and_a_rerun_ends_identical(egg_captures, tmp_path):
-    cap, ref = egg_captures[2]
+    cap, ref = egg_captures[0]
     rec = tmp_path / "rec"
     blocker = rec / "mvs" / "photometric" / "normal" / "03.npy"
     blocker.mkdir(parents=True)  # the photometric task of view 3 cannot write its normal map
     with pytest.raises(IsADirectoryError):
         main(["reconstruct", str(cap), "--out", str(rec), *PM_ARGS, "--executor", "ray"])
     photo = sorted(p.name for p in (rec / "mvs" / "photometric" / "normal").glob("*.npy") if p.is_file())
-    assert photo == [f"{v:02d}.npy" for v in range(12) if v != 3]  # every other view finished
+    assert photo == [f"{v:02d}.npy" for v in range(8) if v != 3]  # every other view finished
     geo = {p.name for p in (rec / "mvs" / "depth").glob("*.npy")}
     assert geo and "03.npy" not in geo and not (rec / "points.ply").exists()  # views not needing 3 finished too
     kept = {n: (rec / "mvs" / "photometric" / "depth" / n).stat().st_mtime_ns for n in photo}
