@@ -26,12 +26,10 @@ from lumimvs.errors import LumimvsError
 from lumimvs.model.loss import e1_loss, regularizer
 from lumimvs.model.network import FeatureNet
 from lumimvs.render.sampling import SamplingConfig, sample_training_batch
+from lumimvs.train.tasks.lightstage import SAMPLING_FIELDS
 from lumimvs.train.trainer import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
 
 #: ``TrainConfig`` fields that are ``SamplingConfig`` fields of the same name and meaning.
-_SAMPLING_FIELDS = ("occlusion", "metal_share", "max_pair_angle", "cluster_size", "cluster_radius", "led_gain_sigma",
-                    "view_gain_sigma", "interreflection", "interreflection_strength", "conductor_share",
-                    "conductor_fresnel", "exact_dielectric_share")
 
 
 @dataclass
@@ -98,7 +96,7 @@ def capture_features(net: FeatureNet, pairs: PairSet, pts: np.ndarray, views: np
 def sampling_of(card: dict) -> SamplingConfig:
     """The generator distribution the base model was trained on (its card's ``train_config``)."""
     tc = card.get("train_config") or {}
-    return SamplingConfig(**{f: tc[f] for f in _SAMPLING_FIELDS if f in tc})
+    return SamplingConfig(**{f: tc[f] for f in SAMPLING_FIELDS if f in tc})
 
 
 def heldout_batches(pairs: PairSet, cfg: AdaptConfig) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -32,16 +32,17 @@ def resolve_rig(spec):
     return load_rig(str(spec))
 
 
+#: The ``TrainConfig`` fields that are ``SamplingConfig`` fields of the same meaning (its
+#: ``noise_sigma`` is not: the training noise goes to the network). ``lumimvs.adapt`` reads a
+#: model's generator distribution from its card by the same list.
+SAMPLING_FIELDS = ("occlusion", "metal_share", "max_pair_angle", "cluster_size", "cluster_radius", "led_gain_sigma",
+                   "view_gain_sigma", "interreflection", "interreflection_strength", "conductor_share",
+                   "conductor_fresnel", "exact_dielectric_share")
+
+
 def sampling_config(cfg: TrainConfig) -> SamplingConfig:
     """The training distribution a ``TrainConfig`` asks for."""
-    return SamplingConfig(occlusion=float(cfg.occlusion), metal_share=float(cfg.metal_share),
-                          max_pair_angle=None if cfg.max_pair_angle is None else float(cfg.max_pair_angle),
-                          cluster_size=int(cfg.cluster_size), cluster_radius=float(cfg.cluster_radius),
-                          led_gain_sigma=float(cfg.led_gain_sigma), view_gain_sigma=float(cfg.view_gain_sigma),
-                          interreflection=float(cfg.interreflection),
-                          interreflection_strength=float(cfg.interreflection_strength),
-                          conductor_share=float(cfg.conductor_share), conductor_fresnel=str(cfg.conductor_fresnel),
-                          exact_dielectric_share=float(cfg.exact_dielectric_share))
+    return SamplingConfig(**{f: getattr(cfg, f) for f in SAMPLING_FIELDS})
 
 
 class LightstageTask(Task):
