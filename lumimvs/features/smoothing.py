@@ -4,8 +4,8 @@ A photo's own noise (a camera's shot noise, a path tracer's Monte-Carlo noise) i
 pos - neg rebuild, and the network's features react to it non-linearly, so the stereo's window
 does not average it away. Smoothing the measurements over a pixel or two of the object (never
 across its silhouette: a normalised convolution with the mask) trades a little resolution, which
-the PatchMatch window gives up anyway, for that noise. Measurements: docs/results.md, "Measurement
-smoothing".
+the PatchMatch window gives up anyway, for that noise. Measurements: docs/results.md, "Noise or
+physics, and smoothing the measurements" and "24 views, and smoothing when the photos are noisy".
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def relative_noise(x: np.ndarray, mask: np.ndarray) -> float:
 
 #: ``measurement_blur = "auto"`` smooths by this many pixels when the noise is above
 #: ``AUTO_BLUR_NOISE``: the setting and the threshold measured on independent photos in
-#: docs/results.md, "Noise or physics, and smoothing the measurements".
+#: docs/results.md, "24 views, and smoothing when the photos are noisy".
 AUTO_BLUR_SIGMA = 1.0
 AUTO_BLUR_NOISE = 0.03
 
