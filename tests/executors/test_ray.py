@@ -46,6 +46,7 @@ def test_tasks_run_on_workers_after_their_dependencies(tmp_path):
     assert text == "from a" and os.getpid() not in (pid_a, pid_b)
 
 
+@pytest.mark.slow
 def test_reconstruct_on_ray_is_byte_identical_to_serial(egg_captures, tmp_path):
     cap, ref = egg_captures[0]  # 8 views: the smallest is enough
     rec = tmp_path / "rec"
@@ -55,6 +56,7 @@ def test_reconstruct_on_ray_is_byte_identical_to_serial(egg_captures, tmp_path):
     assert got == want
 
 
+@pytest.mark.slow
 def test_failed_task_costs_its_view_and_a_rerun_ends_identical(egg_captures, tmp_path):
     cap, ref = egg_captures[0]
     rec = tmp_path / "rec"
@@ -73,6 +75,7 @@ def test_failed_task_costs_its_view_and_a_rerun_ends_identical(egg_captures, tmp
     assert {n: (rec / "mvs" / "photometric" / "depth" / n).stat().st_mtime_ns for n in photo} == kept  # resumed
 
 
+@pytest.mark.slow
 def test_batch_gives_each_capture_its_serial_result(egg_captures, tmp_path):
     root = tmp_path / "batch"
     assert main(["batch", *[str(c) for c, _ in egg_captures], "--out", str(root), *PM_ARGS, "--executor", "ray"]) == 0
@@ -110,6 +113,7 @@ def _fail_view_2(*args):
     return feature_view(*args)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("noise", [0.0, 0.05])  # 0.05: the views' tasks chained through the noise generator
 def test_learned_features_on_ray_are_byte_identical_to_serial(learned_capture, tmp_path, noise):
     from lumimvs.executors.ray_executor import RayExecutor
@@ -125,6 +129,7 @@ def test_learned_features_on_ray_are_byte_identical_to_serial(learned_capture, t
     assert _features(tmp_path / "ray") == want and not (tmp_path / "ray" / "features" / "partial").exists()
 
 
+@pytest.mark.slow
 def test_learned_features_failed_view_on_ray_and_rerun_end_identical(learned_capture, tmp_path, monkeypatch):
     import lumimvs.features.transform as transform
     from lumimvs.executors.ray_executor import RayExecutor

@@ -41,14 +41,23 @@ def test_accuracy_is_area_weighted():
     assert m["area"] == pytest.approx(4 * np.pi * 125, rel=0.01)
 
 
-def test_mesh_command(small_rec, tmp_path, capsys):
+@pytest.fixture(scope="module")
+def meshed(small_rec, tmp_path_factory):
+    """``(capture, rec)``: a copy of ``small_rec`` after ``lumimvs mesh --depth 6 --evaluate``."""
     pytest.importorskip("pymeshlab")
     import shutil
 
     cap, rec = small_rec
-    r = tmp_path / "rec"
+    r = tmp_path_factory.mktemp("meshed") / "rec"
     shutil.copytree(rec, r)
     assert main(["mesh", str(r), "--depth", "6", "--evaluate", str(cap), "--tau", "2.5"]) == 0
+    return cap, r
+
+
+def test_mesh_command(meshed, tmp_path, capsys):
+    import shutil
+
+    cap, r = meshed
     mesh = trimesh.load(r / "mesh.ply", force="mesh")
     assert len(mesh.faces) > 500
     m = json.loads((r / "mesh_metrics.json").read_text())
@@ -57,19 +66,15 @@ def test_mesh_command(small_rec, tmp_path, capsys):
     capsys.readouterr()
     assert main(["mesh", str(r), "--depth", "6"]) == 2
     assert "mesh.ply: exists" in capsys.readouterr().err
-    (r / "points.ply").unlink()
-    assert main(["mesh", str(r), "--depth", "6", "--overwrite"]) == 2
+    r2 = tmp_path / "rec"
+    shutil.copytree(r, r2)
+    (r2 / "points.ply").unlink()
+    assert main(["mesh", str(r2), "--depth", "6", "--overwrite"]) == 2
     assert "points.ply: no such file" in capsys.readouterr().err
 
 
-def test_evaluate_takes_a_mesh(small_rec, tmp_path, capsys):
-    pytest.importorskip("pymeshlab")
-    import shutil
-
-    cap, rec = small_rec
-    r = tmp_path / "rec"
-    shutil.copytree(rec, r)
-    assert main(["mesh", str(r), "--depth", "6", "--evaluate", str(cap), "--tau", "2.5"]) == 0
+def test_evaluate_takes_a_mesh(meshed, tmp_path, capsys):
+    cap, r = meshed
     by_mesh = json.loads((r / "mesh_metrics.json").read_text())
     out = tmp_path / "ev"
     capsys.readouterr()

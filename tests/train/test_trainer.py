@@ -224,6 +224,7 @@ def test_single_branch_model_trains(tmp_path):
     assert net.config.branch == "sensitive" and net.card["steps"]["total"] == 3
 
 
+@pytest.mark.slow
 def test_short_training_learns(tmp_path):
     """A few hundred steps on lightstage-lite bring the held-out L_main clearly below random (~78-80.5).
 
