@@ -14,7 +14,9 @@ import click
 import numpy as np
 
 from lumimvs import __version__
-from lumimvs.cli_types import OUT_DIR, OUT_FILE, SCALE, VIEWS
+from lumimvs.cli_config import field_cli
+from lumimvs.cli_types import OUT_DIR, OUT_FILE, SCALE
+from lumimvs.demo import DemoConfig
 from lumimvs.errors import LumimvsError
 from lumimvs.features.registry import MethodChoice
 
@@ -98,15 +100,17 @@ def rig_plot(spec, out, overwrite):
 @click.option("--out", type=OUT_DIR, default=Path("out/demo"), show_default=True,
               help="Folder for the capture, the reconstructions and report.md (reruns resume).")
 @click.option("--scene", default="glossy-blob", show_default=True, help="Built-in scene (lumimvs simulate --list-scenes).")
-@click.option("--scale", type=SCALE, default=0.125, show_default=True, help="Camera scale in (0, 1] (0.125: 512 x 375).")
-@click.option("--views", type=VIEWS, default=None, help="Turntable views (default: the rig's, 24).")
+@click.option("--scale", type=field_cli(DemoConfig, "scale")["type"], default=0.125, show_default=True,
+              help="Camera scale in (0, 1] (0.125: 512 x 375).")
+@click.option("--views", type=field_cli(DemoConfig, "views")["type"], default=None,
+              help="Turntable views (default: the rig's, 24).")
 @click.option("--method", "methods", multiple=True, type=MethodChoice(),
               help="Methods to run (repeatable; default features, fullon, albedo-normal).")
 @click.option("--model", default="default", show_default=True, help="Model folder (default: the shipped model).")
 @click.option("--overwrite", is_flag=True, help="Recompute everything (default: resume finished work).")
 def demo(out, scene, scale, views, methods, model, overwrite):
     """Simulate a scene, reconstruct it with features / fullon / albedo-normal, evaluate, write OUT/report.md."""
-    from lumimvs.demo import METHODS, DemoConfig, run_demo
+    from lumimvs.demo import METHODS, run_demo
 
     run_demo(out, DemoConfig(scene=scene, scale=scale, views=views, methods=tuple(methods) or METHODS, model=model),
              overwrite=overwrite)

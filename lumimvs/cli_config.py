@@ -4,9 +4,11 @@ One option per field: named after the field (``steps_joint`` -> ``--steps-joint`
 annotation, with the field's attribute docstring (the string right after it) as the help and the
 dataclass default shown. The option's own default is ``None``, "not given", so an option only
 overrides: the configuration it is applied to (the dataclass default, a preset, a resumed run)
-keeps every value the user did not type. Bounds come from ``lumimvs.cli_types`` through a per-field
-override table or ``dataclasses.field(metadata={"cli": {...}})``; a field added with a docstring
-gets its option without touching the command.
+keeps every value the user did not type. A field's bounds are its own: ``cli_types.bounded``
+(``dataclasses.field(metadata={"cli": {"type": ...}})``) gives the option its type, and
+``check_bounds``, called by the config's own checks, refuses the same values in Python. A
+command's override table only names options (older aliases, metavars, help). A field added with a
+docstring gets its option without touching the command.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from typing import Any, Literal, NamedTuple
 
 import click
 
-from lumimvs.cli_types import FiniteFloat
+from lumimvs.cli_types import FiniteFloat, check_number
 
 
 @functools.cache
@@ -63,6 +65,7 @@ def help_text(doc: str, full: bool = False) -> str:
     return (doc if full else first_sentence(doc)).replace("``", "")
 
 
+@functools.cache
 def _hints(cls: type) -> dict[str, Any]:
     """The evaluated annotations of ``cls``; a field whose annotation cannot be evaluated (a name
     imported only for type checking) is left out, so it falls back like an unknown type."""
@@ -77,6 +80,45 @@ def _hints(cls: type) -> dict[str, Any]:
             except Exception:  # noqa: BLE001
                 pass
         return out
+
+
+def _without_none(tp):
+    """``X`` of ``X | None``, ``None`` of a union of several types with ``None``, else ``tp``."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        rest = [a for a in typing.get_args(tp) if a is not type(None)]
+        return rest[0] if len(rest) == 1 else None
+    return tp
+
+
+def check_bounds(cfg, source: str | None = None) -> None:
+    """``cli_types.BoundError`` (a ``FormatError`` and a ``ValueError``) naming the field and its value
+    for the first field of the dataclass ``cfg`` outside its bounds (``metadata["cli"]["type"]``, a
+    range or a choice): what the field's option refuses. ``None`` passes where the annotation allows
+    it; a tuple field is checked value by value. ``source``: the message's prefix (the class name)."""
+    hints, owner = _hints(type(cfg)), source or type(cfg).__name__
+    for f in dataclasses.fields(cfg):
+        kind = f.metadata.get("cli", {}).get("type")
+        if not isinstance(kind, (click.IntRange, click.FloatRange, click.Choice)):
+            continue
+        value, tp = getattr(cfg, f.name), hints.get(f.name)
+        inner = _without_none(tp)
+        if value is None and (inner is not tp or (tp is None and f.default is None)):
+            continue
+        tuple_field = typing.get_origin(inner) is tuple and isinstance(value, (tuple, list))
+        for v in value if tuple_field else (value,):
+            check_number(owner, f.name, v, kind)
+
+
+def field_cli(cls: type, name: str) -> dict[str, Any]:
+    """The ``metadata["cli"]`` of ``cls``'s field ``name`` (its option's type and arguments), for an
+    option of another config's same-named field that takes the same values."""
+    return dict(next(f for f in dataclasses.fields(cls) if f.name == name).metadata.get("cli", {}))
+
+
+def same_bounds(cls: type, name: str, default: Any) -> Any:
+    """A dataclass field with ``default`` and the bounds (``metadata["cli"]``) of ``cls``'s field
+    ``name``: the same setting in another config, bounded once."""
+    return dataclasses.field(default=default, metadata={"cli": field_cli(cls, name)})
 
 
 class AnyFinite(FiniteFloat):
@@ -148,11 +190,12 @@ class ConfigOptions:
     ``exclude`` / ``only``: fields left out (runtime-only, internal, or set by other options) or the
     only ones kept. ``prefix``: prepended to the argument names, so two dataclasses with a field of
     the same name can decorate one command. ``overrides``: ``{field: {...}}`` of ``click.option``
-    keyword arguments (``type`` for bounds, ``metavar``, ``help``) plus ``aliases`` (names shown
+    keyword arguments (``metavar``, ``help``, a ``type`` the annotation cannot give) plus ``aliases`` (names shown
     before the field's own, e.g. an existing short name; a flag's come after its ``--x/--no-x``, as
     pairs ``"--a/--no-a"`` or a lone negative ``" /--no-a"``) and ``name`` (the option's own name
     instead of the field's, where two dataclasses of one command share a field name); a field's
-    ``metadata["cli"]`` is read the same way. The help is the docstring's first sentence (``full_help``: all of it), after
+    ``metadata["cli"]`` (its bounds: ``cli_types.bounded``) is read the same way, under the
+    overrides. The help is the docstring's first sentence (``full_help``: all of it), after
     ``help_prefix``. A field of a type with no option is, with
     ``unknown="skip"``, listed in ``skipped``; with ``unknown="str"`` it is taken as a string
     (listed in ``as_string``)."""

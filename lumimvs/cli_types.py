@@ -2,18 +2,23 @@
 output paths that can be written, all checked while the options are parsed, before any work.
 
 ``click.FloatRange`` lets NaN through (every comparison with NaN is false) and accepts inf; the
-types here refuse both. The same bounds serve config fields (``check_number``), so a
-configuration built in Python is held to the rules of the options that build it on the command line.
+types here refuse both. A config field states its bounds once, as one of these types in its
+metadata (``bounded``): the generated option (``lumimvs.cli_config``) is of that type, and the
+config's own checks (``cli_config.check_bounds``, ``check_number``) hold a configuration built in
+Python to the same rule.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import numbers
 from pathlib import Path
+from typing import Any
 
 import click
 
-from lumimvs.errors import LumimvsError
+from lumimvs.errors import FormatError, LumimvsError
 
 
 class FiniteFloat(click.FloatRange):
@@ -41,6 +46,9 @@ POSITIVE = finite(0, min_open=True)
 NON_NEGATIVE = finite(0)
 #: A share of something, in [0, 1].
 SHARE = finite(0, 1)
+#: An integer >= 0 (step counts, seeds); one >= 1 (sizes, intervals, thread counts).
+NON_NEGATIVE_INT = click.IntRange(min=0)
+POSITIVE_INT = click.IntRange(min=1)
 #: Turntable views: at least two for any stereo; more than one per degree is no turntable this tool was made for.
 MAX_VIEWS = 360
 VIEWS = click.IntRange(2, MAX_VIEWS)
@@ -74,16 +82,30 @@ OUT_DIR = OutputPath(folder=True)
 OUT_FILE = OutputPath(folder=False)
 
 
+def bounded(default: Any, kind: click.ParamType, **cli: Any) -> Any:
+    """A dataclass field with ``default`` whose values are those ``kind`` accepts (a range above, an
+    ``IntRange`` or a ``click.Choice``): its option's type, and the rule of its config's checks.
+    ``cli``: more ``click.option`` arguments of ``lumimvs.cli_config.ConfigOptions``."""
+    return dataclasses.field(default=default, metadata={"cli": {"type": kind, **cli}})
+
+
+class BoundError(FormatError, ValueError):
+    """A config field's value outside its bounds: ``"owner: field 'name': <value> is not ..."``."""
+
+
 def check_number(owner: str, name: str, value, kind: click.ParamType, optional: bool = False) -> None:
-    """``LumimvsError`` ``"owner: field 'name': ..."`` unless ``value`` passes ``kind`` (one of the
-    types above): config fields follow the bounds of the options that set them."""
+    """``BoundError`` ``"owner: field 'name': ..."`` unless ``value`` passes ``kind`` (a number range
+    or a choice): config fields follow the bounds of the options that set them."""
     if value is None and optional:
         return
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise LumimvsError(f"{owner}: field '{name}': expected a number, got {value!r}")
-    if isinstance(kind, click.IntRange) and not isinstance(value, int):
-        raise LumimvsError(f"{owner}: field '{name}': expected an integer, got {value!r}")
+    if isinstance(kind, click.Choice):
+        if not isinstance(value, str):
+            raise BoundError(owner, name, f"expected one of {', '.join(map(repr, kind.choices))}, got {value!r}")
+    elif isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise BoundError(owner, name, f"expected a number, got {value!r}")
+    elif isinstance(kind, click.IntRange) and not isinstance(value, numbers.Integral):
+        raise BoundError(owner, name, f"expected an integer, got {value!r}")
     try:
         kind.convert(value, None, None)
     except click.BadParameter as e:
-        raise LumimvsError(f"{owner}: field '{name}': {e.message}") from None
+        raise BoundError(owner, name, e.message) from None

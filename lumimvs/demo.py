@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lumimvs.cli_config import check_bounds
+from lumimvs.cli_types import NON_NEGATIVE, POSITIVE, SCALE, VIEWS, bounded
 from lumimvs.errors import LumimvsError
 from lumimvs.io.files import write_json_atomic, write_text_atomic
 
@@ -38,22 +40,22 @@ class DemoConfig:
 
     scene: str = "glossy-blob"
     """Built-in scene (``lumimvs simulate --list-scenes``); glossy-blob is textureless and shiny."""
-    scale: float = 0.125
+    scale: float = bounded(0.125, SCALE)
     """Camera scale of the paper rig (0.125: 512 x 375 pixels, ~0.6 mm per pixel at the object)."""
-    views: int | None = None
+    views: int | None = bounded(None, VIEWS)
     """Turntable views (None: the rig's, 24 for the paper rig)."""
     methods: tuple[str, ...] = METHODS
     """Reconstruction methods: the learned ``features`` and the ``fullon`` / ``albedo-normal`` baselines
     (or any registered method)."""
     model: str = "default"
     """Model whose patterns are photographed and whose features are matched."""
-    taus: tuple[float, ...] = (0.5, 1.0, 2.0)
+    taus: tuple[float, ...] = bounded((0.5, 1.0, 2.0), POSITIVE)
     """Evaluation thresholds, mm (the report's headline is 1 mm)."""
     window_radius: int | None = None
     """PatchMatch window radius (None: the PatchMatch default)."""
     num_iterations: int | None = None
     """PatchMatch iterations (None: the PatchMatch default)."""
-    measurement_noise: float = 0.0
+    measurement_noise: float = bounded(0.0, NON_NEGATIVE)
     """Multiplicative N(1, sigma) noise on the rebuilt measurements (features method; the paper's robustness study)."""
     simulate: dict = field(default_factory=dict)
     """Extra ``SimulateConfig`` fields (e.g. ``{"shadows": False}`` for quick runs)."""
@@ -62,16 +64,11 @@ class DemoConfig:
         return dataclasses.asdict(self)
 
     def validate(self) -> None:
-        """``LumimvsError`` naming the field for a value its command-line option would refuse."""
-        from lumimvs.cli_types import NON_NEGATIVE, POSITIVE, SCALE, VIEWS, check_number
-
-        check_number("DemoConfig", "scale", self.scale, SCALE)
-        check_number("DemoConfig", "views", self.views, VIEWS, optional=True)
-        check_number("DemoConfig", "measurement_noise", self.measurement_noise, NON_NEGATIVE)
+        """``LumimvsError`` naming the field for a value its command-line option would refuse (the
+        fields' bounds: ``check_bounds``)."""
         if not self.taus:
             raise LumimvsError("DemoConfig: field 'taus': needs at least one threshold")
-        for t in self.taus:
-            check_number("DemoConfig", "taus", t, POSITIVE)
+        check_bounds(self)
 
 
 def reconstruct_config(cfg: DemoConfig, method: str):

@@ -11,8 +11,8 @@ from pathlib import Path
 import click
 
 from lumimvs.capture.simulate import SimulateConfig
-from lumimvs.cli_config import ConfigOptions, build, field_docs, help_text
-from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE, SCALE, VIEWS
+from lumimvs.cli_config import ConfigOptions, build, field_cli, field_docs, help_text
+from lumimvs.cli_types import OUT_DIR
 
 
 def register(cli: click.Group) -> None:
@@ -20,27 +20,21 @@ def register(cli: click.Group) -> None:
     cli.add_command(capture)
 
 
-#: Types and names of ``SimulateConfig``'s options.
-SIMULATE_OPTIONS = {
+#: Help, metavars and types of ``SimulateConfig``'s options beyond its fields' own (``bit_depth``: a
+#: string, made an int in the command).
+SIMULATE_NAMES = {
     "scene": {"help": help_text(field_docs(SimulateConfig)["scene"]) + " See --list-scenes."},
     "rig": {"metavar": "PRESET|RIG.json"},
-    "scale": {"type": SCALE},
-    "views": {"type": VIEWS},
     "pattern_file": {"type": click.Path(dir_okay=False)},
-    "file_type": {"type": click.Choice(["png", "tiff"])},
-    "bit_depth": {"type": click.Choice(["8", "16"])},  # a string: made an int in the command
-    "full_well": {"type": POSITIVE, "metavar": "E"},
-    "read_noise": {"type": NON_NEGATIVE, "metavar": "E"},
-    "shadow_cell_mm": {"type": NON_NEGATIVE, "metavar": "MM"},
-    "supersample": {"type": click.IntRange(1, 16)},
-    "exposure_headroom": {"type": POSITIVE},
-    "seed": {"type": click.IntRange(min=0)},
-    "chunk": {"type": click.IntRange(min=1)},
+    "bit_depth": {"type": click.Choice(["8", "16"])},
+    "full_well": {"metavar": "E"},
+    "read_noise": {"metavar": "E"},
+    "shadow_cell_mm": {"metavar": "MM"},
 }
 #: ``simulate``'s options of ``SimulateConfig`` fields; ``patterns`` (a comma-separated list whose
 #: default follows --model) and the renderer's (which --quick changes) are written out below.
 SIMULATE = ConfigOptions(SimulateConfig, exclude=("patterns", "renderer", "spp", "max_depth"),
-                         overrides=SIMULATE_OPTIONS)
+                         overrides=SIMULATE_NAMES)
 
 
 @click.command()
@@ -52,8 +46,9 @@ SIMULATE = ConfigOptions(SimulateConfig, exclude=("patterns", "renderer", "spp",
 @click.option("--renderer", type=click.Choice(["lumimvs", "mitsuba"]), default="lumimvs", show_default=True,
               help="Who renders the photos: our simulator, or Mitsuba 3 (an independent path tracer; "
               "pip install 'lumimvs[mitsuba]'). The ground truth is ours either way.")
-@click.option("--spp", type=click.IntRange(min=1), default=64, show_default=True, help="Mitsuba: samples per pixel.")
-@click.option("--max-depth", type=click.IntRange(min=2), default=8, show_default=True,
+@click.option("--spp", type=field_cli(SimulateConfig, "spp")["type"], default=64, show_default=True,
+              help="Mitsuba: samples per pixel.")
+@click.option("--max-depth", type=field_cli(SimulateConfig, "max_depth")["type"], default=8, show_default=True,
               help="Mitsuba: longest light path (2: direct light only).")
 @click.option("--quick", is_flag=True, help="A small capture for fast checks: 4 views, 16 spp with Mitsuba, and "
               "1/32 scale with our renderer (1/8 with Mitsuba, whose pixels must stay square).")

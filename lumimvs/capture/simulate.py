@@ -19,6 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import click
 import numpy as np
 from tqdm import tqdm
 
@@ -29,6 +30,8 @@ from lumimvs.capture.rays import CentreRays, ViewRender, cast_centre_rays, centr
 from lumimvs.capture.scenes import DEFAULT_SCENE, Scene, load_scene
 from lumimvs.capture.sensor import expose
 from lumimvs.capture.shadows import intersects_any, led_cells, shadow_visibility
+from lumimvs.cli_config import check_bounds
+from lumimvs.cli_types import NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, POSITIVE_INT, SCALE, VIEWS, bounded
 from lumimvs.errors import LumimvsError
 from lumimvs.io.files import atomic_path, check_same_settings, write_text_atomic
 from lumimvs.io.images import write_image, write_png
@@ -53,9 +56,9 @@ class SimulateConfig:
     """Built-in scene name or a scene JSON file (``lumimvs/capture/scenes.py``)."""
     rig: str = "lightstage-paper"
     """Rig preset or ``rig.json``."""
-    scale: float = 0.125
+    scale: float = bounded(0.125, SCALE)
     """Camera resolution scale (0.125: the 4096 x 3000 sensor at 512 x 375)."""
-    views: int | None = None
+    views: int | None = bounded(None, VIEWS)
     """Number of turntable views (uniform); ``None`` keeps the rig's."""
     patterns: tuple[str, ...] = ("model", "fullon", "faces")
     """Pattern sets: ``model`` (pos/neg photos of the model's patterns), ``fullon``, ``faces``,
@@ -64,39 +67,39 @@ class SimulateConfig:
     """Model folder whose patterns the ``model`` set photographs (``None``: the shipped model)."""
     pattern_file: str | None = None
     """``.npy`` pattern matrix ``(m, L)`` for the ``matrix`` set."""
-    file_type: str = "png"
+    file_type: str = bounded("png", click.Choice(["png", "tiff"]))
     """``png`` (integer, ``bit_depth``) or ``tiff`` (float32, no quantisation)."""
     bit_depth: int = 16
     """8 or 16 for PNG."""
     noise: bool = True
     """Add camera noise (shot noise from ``full_well`` electrons at full scale, plus read noise)."""
-    full_well: float = 20000.0
+    full_well: float = bounded(20000.0, POSITIVE)
     """Electrons at the full-scale pixel value (sets the shot-noise level)."""
-    read_noise: float = 3.0
+    read_noise: float = bounded(3.0, NON_NEGATIVE)
     """Read noise, electrons (standard deviation)."""
     shadows: bool = True
     """Self-shadowing by ray casting from each surface point towards the LEDs."""
-    shadow_cell_mm: float = 80.0
+    shadow_cell_mm: float = bounded(80.0, NON_NEGATIVE)
     """LEDs within one cube of this size share one shadow ray to their centroid; 0: one ray per LED (exact)."""
-    supersample: int = 2
+    supersample: int = bounded(2, click.IntRange(1, 16))
     """Object-edge pixels are averaged over ``supersample^2`` sub-pixel rays (1: off)."""
     supersample_all: bool = False
     """Average every object pixel over the ``supersample^2`` sub-pixel rays, not only the edge pixels:
     a camera pixel integrates its area, which matters where the shading changes within a pixel
     (sharp highlights on curved, polished surfaces). Costs ``supersample^2`` times the shading."""
-    exposure_headroom: float = 1.25
+    exposure_headroom: float = bounded(1.25, POSITIVE)
     """Exposure puts the brightest pixel seen in two probe views at ``1 / headroom`` of full scale."""
-    seed: int = 0
+    seed: int = bounded(0, NON_NEGATIVE_INT)
     """Seed of the camera noise (per view, so resumed captures are identical)."""
-    chunk: int = 256
+    chunk: int = bounded(256, POSITIVE_INT)
     """Surface samples rendered at once (memory: chunk x 2 x LEDs x 4 bytes, 50 MB on the paper rig).
     Does not change the photos; 256 is the fastest measured (docs/results.md, "`lumimvs demo`")."""
     renderer: str = "lumimvs"
     """Who renders the photos: ``lumimvs`` (this module) or ``mitsuba`` (Mitsuba 3, an independent path
     tracer, ``lumimvs/capture/mitsuba_render.py``); the ground truth is ours either way."""
-    spp: int = 64
+    spp: int = bounded(64, POSITIVE_INT)
     """``mitsuba`` only: samples per pixel."""
-    max_depth: int = 8
+    max_depth: int = bounded(8, click.IntRange(min=2))
     """``mitsuba`` only: longest path (2: direct light only; more: interreflections)."""
 
     def to_dict(self) -> dict:
@@ -234,17 +237,15 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
 
     ``stats``, if given, receives counts and timings (views, samples, render seconds).
     """
-    from lumimvs.cli_types import SCALE, VIEWS, check_number
     from lumimvs.io.files import check_output_dir
 
     stats = {} if stats is None else stats
-    check_number("SimulateConfig", "scale", cfg.scale, SCALE)  # load_rig reads 0 as "no resampling"
-    check_number("SimulateConfig", "views", cfg.views, VIEWS, optional=True)
+    check_bounds(cfg)  # before load_rig, which reads a scale of 0 as "no resampling"
     out = check_output_dir(out)
     rig = load_rig(cfg.rig, cfg.scale)
     if cfg.views is not None:
         rig = Rig(rig.leds, rig.camera, Turntable.uniform(cfg.views), rig.working_volume, rig.radiometric_scale, rig.name)
-    if cfg.file_type not in ("png", "tiff") or (cfg.file_type == "png" and cfg.bit_depth not in (8, 16)):
+    if cfg.file_type == "png" and cfg.bit_depth not in (8, 16):
         raise LumimvsError(f"unsupported photo type {cfg.file_type} / {cfg.bit_depth}-bit (png 8/16 or tiff)")
     if cfg.supersample < 1 or (cfg.supersample_all and cfg.supersample < 2):
         raise LumimvsError(f"supersample must be >= 1, and >= 2 with supersample_all (got {cfg.supersample}): "

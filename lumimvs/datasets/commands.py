@@ -15,7 +15,7 @@ import click
 
 from lumimvs.capture.simulate import SimulateConfig
 from lumimvs.cli_config import ConfigOptions, build, field_docs, help_text
-from lumimvs.cli_types import BATCH, NON_NEGATIVE, OUT_DIR, PCA, POSITIVE, finite
+from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE, finite
 from lumimvs.datasets.diligent_synth import SynthConfig
 from lumimvs.datasets.diligent_train import DiligentTrainConfig
 from lumimvs.datasets.measurements import MEASUREMENTS
@@ -31,7 +31,8 @@ def _help_from(cls: type, names) -> dict:
     return {f: {"help": help_text(docs[f])} for f in names}
 
 
-#: ``diligent synth``: types, and help for the fields SynthConfig leaves undocumented.
+#: ``diligent synth``: types, and help for the fields SynthConfig leaves undocumented. The bounds are
+#: still written here: SynthConfig's fields do not declare theirs (``cli_types.bounded``) yet.
 SYNTH_OPTIONS = {
     "scene": {"type": click.STRING, "help": "Built-in scene or scene JSON."},  # the field takes a dict too
     "views": {"type": click.IntRange(2, 99)},
@@ -44,32 +45,21 @@ SYNTH_OPTIONS = {
 }
 SYNTH = ConfigOptions(SynthConfig, exclude=("width", "height"), overrides=SYNTH_OPTIONS)  # both: --size W H
 
-#: ``diligent train``: the bounds it had, and TrainConfig's docstrings for the fields
-#: DiligentTrainConfig leaves undocumented (the same settings of the same trainer).
+#: ``diligent train``: TrainConfig's docstrings for the fields DiligentTrainConfig leaves undocumented
+#: (the same settings of the same trainer, with its bounds), and the older name of ``--noise-sigma``.
 _TRAIN_HELP = _help_from(TrainConfig, ["steps_sensitive", "steps_insensitive", "steps_joint", "k", "lr", "lam",
                                        "reg_kind", "noise_sigma", "seed", "checkpoint_every", "log_every",
                                        "eval_batches", "device", "threads"])
-DILIGENT_TRAIN_OPTIONS = {
-    **{f: {"type": click.IntRange(min=0)} for f in ("steps_sensitive", "steps_insensitive", "steps_joint", "seed")},
-    "lights": {"type": click.IntRange(1, 96)},
-    **{f: {"type": click.IntRange(min=2)} for f in ("k", "eval_batches")},
-    **{f: {"type": click.IntRange(min=1)} for f in ("checkpoint_every", "log_every", "threads")},
-    "lr": {"type": POSITIVE},
-    "lam": {"type": NON_NEGATIVE},
-    "reg_kind": {"type": click.Choice(["fro", "l1", "rows"])},
-    "noise_sigma": {"type": finite(0, 1, max_open=True), "aliases": ["--noise"]},
-}
-DILIGENT_TRAIN = ConfigOptions(DiligentTrainConfig, exclude=("root", "object", "network"),
-                               overrides={f: {**_TRAIN_HELP.get(f, {}), **DILIGENT_TRAIN_OPTIONS.get(f, {})}
-                                          for f in {*_TRAIN_HELP, *DILIGENT_TRAIN_OPTIONS}})
+DILIGENT_TRAIN = ConfigOptions(DiligentTrainConfig, exclude=("root", "object", "network"), overrides={
+    **_TRAIN_HELP, "noise_sigma": {**_TRAIN_HELP["noise_sigma"], "aliases": ["--noise"]}})
 
 #: ``diligent reconstruct``: DiligentReconstructConfig's own fields, and the PatchMatch options it had
 #: (with its defaults, 4 sources and the best 2, shown).
 DILIGENT_RECONSTRUCT = ConfigOptions(DiligentReconstructConfig, exclude=("patchmatch", "fusion"), overrides={
     "method": {"type": click.Choice(list(MEASUREMENTS)),  # its docstring names the code's table
                "help": "features: the learned transform (needs --model); mean-photo: the baseline image."},
-    "pca_components": {"type": PCA, "aliases": ["--pca"], "help": "Feature channels kept by the PCA."},
-    "batch": {"type": BATCH, "help": "Pixels per network forward pass."},
+    "pca_components": {"aliases": ["--pca"], "help": "Feature channels kept by the PCA."},
+    "batch": {"help": "Pixels per network forward pass."},
     "device": {"help": "auto (CUDA if available), cpu or cuda."},
     "match_brightness": {"aliases": [" /--no-brightness-match"]},
 })
@@ -77,11 +67,10 @@ _PM = DiligentReconstructConfig().patchmatch
 DILIGENT_PATCHMATCH = ConfigOptions(
     PatchMatchConfig, prefix="patchmatch_", only=("window_radius", "num_iterations", "num_source_views", "top_k_views"),
     overrides={
-        "window_radius": {"type": click.IntRange(0, 32)},
+        # at least one iteration here (PatchMatchConfig takes 0: the initial random maps)
         "num_iterations": {"type": click.IntRange(1, 1000), "aliases": ["--iterations"]},
-        "num_source_views": {"type": click.IntRange(1, 359), "aliases": ["--source-views"],
-                             "show_default": str(_PM.num_source_views)},
-        "top_k_views": {"type": click.IntRange(min=1), "aliases": ["--top-k"], "show_default": str(_PM.top_k_views)},
+        "num_source_views": {"aliases": ["--source-views"], "show_default": str(_PM.num_source_views)},
+        "top_k_views": {"aliases": ["--top-k"], "show_default": str(_PM.top_k_views)},
     })
 
 _ROOT = click.option("--root", type=click.Path(path_type=Path), required=True,

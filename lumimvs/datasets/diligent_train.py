@@ -16,12 +16,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import click
 import numpy as np
 
+from lumimvs.cli_config import check_bounds, same_bounds
+from lumimvs.cli_types import bounded
 from lumimvs.datasets.diligent_mv import open_object
 from lumimvs.datasets.diligent_samples import DiligentSetup, heldout_loss, input_median, sample_diligent_batch
 from lumimvs.errors import FormatError
 from lumimvs.model.network import FeatureNet, NetworkConfig
+from lumimvs.train.config import TrainConfig
 from lumimvs.train.distributed import SINGLE, Dist
 from lumimvs.train.engine import train
 from lumimvs.train.task import Draw, Task
@@ -35,29 +39,30 @@ RUNTIME_FIELDS = ("device", "threads", "checkpoint_every", "log_every", "root")
 
 @dataclass
 class DiligentTrainConfig:
-    """Everything that determines a DiLiGenT-MV training run (saved as ``RUN/config.json``)."""
+    """Everything that determines a DiLiGenT-MV training run (saved as ``RUN/config.json``). The
+    trainer's settings take the values, within the bounds, of ``TrainConfig``'s."""
 
     root: str = ""
     """The DiLiGenT-MV root (holding ``mvpmsData/``)."""
     object: str = "bear"
-    lights: int = 96
+    lights: int = bounded(96, click.IntRange(1, 96))
     """Number of lights used (a fixed subset, ``light_subset``)."""
-    steps_sensitive: int = 20_000
-    steps_insensitive: int = 20_000
-    steps_joint: int = 60_000
-    k: int = 25
-    lr: float = 1e-4
-    lam: float = 3.0
-    reg_kind: str = "fro"
-    noise_sigma: float = 0.05
-    seed: int = 0
+    steps_sensitive: int = same_bounds(TrainConfig, "steps_sensitive", 20_000)
+    steps_insensitive: int = same_bounds(TrainConfig, "steps_insensitive", 20_000)
+    steps_joint: int = same_bounds(TrainConfig, "steps_joint", 60_000)
+    k: int = same_bounds(TrainConfig, "k", 25)
+    lr: float = same_bounds(TrainConfig, "lr", 1e-4)
+    lam: float = same_bounds(TrainConfig, "lam", 3.0)
+    reg_kind: str = same_bounds(TrainConfig, "reg_kind", "fro")
+    noise_sigma: float = same_bounds(TrainConfig, "noise_sigma", 0.05)
+    seed: int = same_bounds(TrainConfig, "seed", 0)
     network: dict | None = None
     """Overrides of ``NetworkConfig`` fields (``raw_inputs`` and ``noise_sigma`` are set here)."""
-    checkpoint_every: int = 1000
-    log_every: int = 100
-    eval_batches: int = 50
+    checkpoint_every: int = same_bounds(TrainConfig, "checkpoint_every", 1000)
+    log_every: int = same_bounds(TrainConfig, "log_every", 100)
+    eval_batches: int = same_bounds(TrainConfig, "eval_batches", 50)
     device: str = "auto"
-    threads: int | None = None
+    threads: int | None = same_bounds(TrainConfig, "threads", None)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -96,9 +101,7 @@ class DiligentTask(Task):
     runtime_fields = RUNTIME_FIELDS
 
     def __init__(self, config: DiligentTrainConfig):
-        for fld in ("k", "eval_batches"):
-            if getattr(config, fld) < 2:
-                raise FormatError("<diligent train config>", fld, "must be >= 2")
+        check_bounds(config, "<diligent train config>")
         self.config, self.netcfg = config, config.network_config()
         self.obj = open_object(config.root, config.object)
         self.setup = DiligentSetup.from_object(self.obj, config.lights)

@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lumimvs.cli_config import check_bounds
+from lumimvs.cli_types import BATCH, PCA, bounded
 from lumimvs.datasets.diligent_mv import DiligentObject, open_object
 from lumimvs.datasets.measurements import MEASUREMENTS, METHODS  # noqa: F401 (METHODS: the --method choices)
 from lumimvs.errors import LumimvsError
@@ -54,8 +56,8 @@ class DiligentReconstructConfig:
     """A measurement of ``MEASUREMENTS``: ``features`` (needs ``model``) or ``mean-photo`` (the baseline)."""
     model: str | None = None
     """A model folder or run folder of ``lumimvs diligent train``."""
-    pca_components: int = 4
-    batch: int = 16384
+    pca_components: int = bounded(4, PCA)
+    batch: int = bounded(16384, BATCH)
     device: str = "auto"
     match_brightness: bool = True
     """Scale the photos so that their median brightness is the training samples' (the model card's
@@ -79,12 +81,9 @@ class DiligentReconstructConfig:
                 "match_brightness": self.match_brightness if learned else None}
 
     def validate(self) -> None:
-        from lumimvs.cli_types import BATCH, PCA, check_number
-
         if self.method not in MEASUREMENTS:
             raise LumimvsError(f"unknown method {self.method!r}; use one of {', '.join(MEASUREMENTS)}")
-        check_number("DiligentReconstructConfig", "pca_components", self.pca_components, PCA)
-        check_number("DiligentReconstructConfig", "batch", self.batch, BATCH)
+        check_bounds(self)
 
 
 def _model_sha(cfg: DiligentReconstructConfig) -> str | None:

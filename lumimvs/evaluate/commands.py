@@ -2,7 +2,7 @@
 
 ``reconstruct``'s feature and PatchMatch options are generated from ``FeatureConfig`` and
 ``PatchMatchConfig`` (``lumimvs.cli_config``): a field added with a docstring is an option, its
-docstring the help; the tables below give bounds and the names older than the generator."""
+docstring the help, its bounds its type; the tables below give the names older than the generator."""
 
 from __future__ import annotations
 
@@ -12,44 +12,32 @@ from pathlib import Path
 import click
 
 from lumimvs.cli_config import ConfigOptions, build
-from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE, finite
-from lumimvs.features.commands import FEATURE_OPTIONS
+from lumimvs.cli_types import OUT_DIR, POSITIVE
+from lumimvs.features.commands import FEATURE_NAMES
 from lumimvs.features.transform import FeatureConfig
 from lumimvs.mvs.config import PatchMatchConfig
 
-#: Types and names of ``PatchMatchConfig``'s options: the bounds of its checks (``__post_init__``;
-#: the rules over several fields stay there) and the names older than the generated ones.
-PATCHMATCH_OPTIONS = {
-    **{f: {"type": POSITIVE, "metavar": "MM"} for f in ("depth_min", "depth_max")},
+#: Metavars and the older names of ``PatchMatchConfig``'s options (the bounds are its fields').
+PATCHMATCH_NAMES = {
+    **{f: {"metavar": "MM"} for f in ("depth_min", "depth_max")},
     **{f: {"metavar": "X Y Z"} for f in ("working_volume_min", "working_volume_max")},
-    "window_radius": {"type": click.IntRange(0, 32)},
-    "window_step": {"type": click.IntRange(1, 16)},
-    "sigma_color": {"type": POSITIVE},
     # the docstring's first sentence leaves out what None (the default) means on the command line
-    "mean_sigma": {"type": NON_NEGATIVE, "help": "Window-mean term of the cost, relative to the image RMS; 0: NCC "
-                   "only (COLMAP). Default: 0.5 for learned features, 0 for photos."},
-    **{f: {"type": finite(0, 180), "metavar": "DEG"} for f in ("min_triangulation_angle", "filter_min_triangulation_angle")},
-    "num_iterations": {"type": click.IntRange(0, 1000), "aliases": ["--iterations"]},
+    "mean_sigma": {"help": "Window-mean term of the cost, relative to the image RMS; 0: NCC only (COLMAP). "
+                   "Default: 0.5 for learned features, 0 for photos."},
+    **{f: {"metavar": "DEG"} for f in ("min_triangulation_angle", "filter_min_triangulation_angle")},
+    "num_iterations": {"aliases": ["--iterations"]},
     "geom_consistency": {"aliases": [" /--no-geom"]},
-    "geom_num_iterations": {"type": click.IntRange(0, 1000), "aliases": ["--geom-iterations"]},
-    **{f: {"type": NON_NEGATIVE} for f in ("geom_consistency_regularizer", "geom_consistency_max_cost",
-                                           "filter_geom_consistency_max_cost", "depth_perturbation",
-                                           "normal_perturbation", "min_variance")},
-    "filter_min_num_consistent": {"type": click.IntRange(min=0)},
-    "num_source_views": {"type": click.IntRange(1, 359), "aliases": ["--source-views"]},
-    "top_k_views": {"type": click.IntRange(min=1)},
-    "view_selection": {"type": click.Choice(["hypothesis", "pixel"])},
-    "cost_truncation": {"type": POSITIVE},
-    "propagation_distances": {"type": click.IntRange(min=1), "metavar": "PX"},
-    "chunk_size": {"type": click.IntRange(min=1)},
-    "seed": {"type": click.IntRange(min=0), "name": "--patchmatch-seed"},  # FeatureConfig has a seed too
+    "geom_num_iterations": {"aliases": ["--geom-iterations"]},
+    "num_source_views": {"aliases": ["--source-views"]},
+    "propagation_distances": {"metavar": "PX"},
+    "seed": {"name": "--patchmatch-seed"},  # FeatureConfig has a seed too
 }
 #: ``reconstruct``'s PatchMatch options: every ``PatchMatchConfig`` field but the unused one.
 PATCHMATCH = ConfigOptions(PatchMatchConfig, prefix="patchmatch_", exclude=("incident_angle_sigma",),
-                           overrides=PATCHMATCH_OPTIONS)
+                           overrides=PATCHMATCH_NAMES)
 #: ``reconstruct``'s feature options: every ``FeatureConfig`` field, as ``lumimvs features`` has them.
 FEATURES = ConfigOptions(FeatureConfig, prefix="features_",
-                         overrides={**FEATURE_OPTIONS, "seed": {**FEATURE_OPTIONS["seed"], "name": "--feature-seed"}})
+                         overrides={**FEATURE_NAMES, "seed": {"name": "--feature-seed"}})
 
 
 def executor_options(f):

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from lumimvs.cli_config import ConfigOptions, build
-from lumimvs.cli_types import BATCH, NON_NEGATIVE, OUT_DIR, PCA
+from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR
 from lumimvs.features.registry import MethodChoice
 from lumimvs.features.transform import FeatureConfig
 
@@ -36,19 +36,18 @@ BLUR_HELP = ("Smooth the measurements over the object by a Gaussian of PX pixels
              "camera's; features/config.json records the noise found).")
 
 
-#: Types and names of ``FeatureConfig``'s options (``features``; ``reconstruct`` too): the bounds of
-#: ``FeatureConfig.validate`` and the names older than the generated ones.
-FEATURE_OPTIONS = {
+#: Types and names of ``FeatureConfig``'s options beyond its fields' own (``features``; ``reconstruct``
+#: too): the registry's methods, a blur that may be ``auto``, the device names offered here (the config
+#: takes any torch device), and the names older than the generated ones.
+FEATURE_NAMES = {
     "method": {"type": MethodChoice()},
-    "pca_components": {"type": PCA, "aliases": ["--pca"]},
-    "batch": {"type": BATCH},
+    "pca_components": {"aliases": ["--pca"]},
     "device": {"type": click.Choice(["auto", "cpu", "cuda"])},
-    "measurement_noise": {"type": NON_NEGATIVE, "metavar": "SIGMA"},
+    "measurement_noise": {"metavar": "SIGMA"},
     "measurement_blur": {"type": MEASUREMENT_BLUR, "metavar": "PX|auto", "help": BLUR_HELP},
-    "seed": {"type": click.IntRange(min=0)},
 }
 #: ``lumimvs features``'s options: every ``FeatureConfig`` field.
-FEATURES = ConfigOptions(FeatureConfig, overrides=FEATURE_OPTIONS)
+FEATURES = ConfigOptions(FeatureConfig, overrides=FEATURE_NAMES)
 
 
 @click.command()

@@ -38,6 +38,9 @@ import numpy as np
 import torch
 
 from lumimvs.capture.format import Capture, load_capture
+from lumimvs.cli_config import check_bounds
+from lumimvs.cli_types import BATCH, NON_NEGATIVE, NON_NEGATIVE_INT, bounded, check_number
+from lumimvs.cli_types import PCA as PCA_RANGE
 from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.features.pca import PCA, fit_pca
 from lumimvs.features.registry import get_method, method_names
@@ -57,13 +60,13 @@ class FeatureConfig:
     capture's ground truth: the stereo's ceiling), or one registered by other code."""
     model: str | None = None
     """Model folder for ``features`` (``None`` / ``"default"``: the shipped model)."""
-    pca_components: int = 4
+    pca_components: int = bounded(4, PCA_RANGE)
     """Channels kept by the PCA (the paper: 4)."""
-    batch: int = 16384
+    batch: int = bounded(16384, BATCH)
     """Pixels per network forward pass (memory: ~batch x 1024 x 4 bytes per layer)."""
     device: str = "auto"
     """``auto`` (CUDA if available), ``cpu`` or ``cuda``."""
-    measurement_noise: float = 0.0
+    measurement_noise: float = bounded(0.0, NON_NEGATIVE)
     """Multiply the rebuilt measurements by N(1, sigma) (the paper's robustness study)."""
     measurement_blur: float | str = "auto"
     """Smooth the rebuilt measurements over the object's pixels by a Gaussian of this many pixels
@@ -71,7 +74,7 @@ class FeatureConfig:
     default): by ``AUTO_BLUR_SIGMA`` if the capture's measured pixel noise is above
     ``AUTO_BLUR_NOISE``, else 0 (``smoothing.auto_blur``; what it found is in ``config.json``).
     Every capture of our own renderer stays below the threshold; a path tracer's photos do not."""
-    seed: int = 0
+    seed: int = bounded(0, NON_NEGATIVE_INT)
     """Seed of ``measurement_noise`` and of the PCA subsample."""
     mask_saturated: bool = False
     """Take saturated pixels (a PNG photo at its maximum value) out of the object masks. Off by
@@ -83,15 +86,11 @@ class FeatureConfig:
         return dataclasses.asdict(self)
 
     def validate(self) -> None:
-        """``LumimvsError`` naming the field for a value the command line would refuse too."""
-        from lumimvs.cli_types import BATCH, NON_NEGATIVE, check_number
-        from lumimvs.cli_types import PCA as PCA_RANGE
-
+        """``LumimvsError`` naming the field for a value the command line would refuse too (the
+        fields' bounds: ``check_bounds``)."""
         if self.method not in method_names():
             raise LumimvsError(f"unknown method {self.method!r}; use one of {', '.join(method_names())}")
-        check_number("FeatureConfig", "pca_components", self.pca_components, PCA_RANGE)
-        check_number("FeatureConfig", "batch", self.batch, BATCH)
-        check_number("FeatureConfig", "measurement_noise", self.measurement_noise, NON_NEGATIVE)
+        check_bounds(self)
         if self.measurement_blur != "auto":
             if isinstance(self.measurement_blur, str):
                 raise LumimvsError(f"FeatureConfig.measurement_blur: {self.measurement_blur!r} is neither a number "

@@ -7,12 +7,17 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+import click
 import numpy as np
 
+from lumimvs.cli_config import check_bounds
+from lumimvs.cli_types import bounded
 from lumimvs.errors import FormatError
 from lumimvs.model.sensor_noise import SensorNoiseConfig
 
 BRANCHES = ("both", "sensitive", "insensitive")
+#: Measurements of a branch; the bound keeps a forged card from allocating terabytes.
+MEASUREMENTS = click.IntRange(0, 1 << 16)
 
 
 @dataclass
@@ -22,11 +27,11 @@ class NetworkConfig:
     n_leds: int | None = None
     """Lumitexel length ``L`` (the rig's LED count); the input of the pattern layers. ``None`` in raw-input mode."""
 
-    m_sensitive: int = 3
+    m_sensitive: int = bounded(3, MEASUREMENTS)
     """Measurements (= learned patterns) of the intensity-sensitive branch. The paper's text says 3,
     the authors' code used 5 (with ``m_insensitive=3``). 0 when that branch is absent. Unused in raw-input mode."""
 
-    m_insensitive: int = 5
+    m_insensitive: int = bounded(5, MEASUREMENTS)
     """Measurements of the intensity-insensitive branch (paper's text: 5). 0 when absent. Unused in raw-input mode."""
 
     d_sensitive: int = 8
@@ -66,7 +71,7 @@ class NetworkConfig:
     ``sqrt(n_leds)`` in pattern mode and 1 in raw-input mode; ``effective_input_scale`` resolves it.
     The insensitive branch L2-normalises its measurements, so only the sensitive branch is affected."""
 
-    branch: str = "both"
+    branch: str = bounded("both", click.Choice(BRANCHES))
     """Which branches the model has: ``"both"`` (two branches + combine), ``"sensitive"`` or
     ``"insensitive"`` (a single branch, for the ablation of the paper's Table 1)."""
 
@@ -88,23 +93,22 @@ class NetworkConfig:
         self.validate()
 
     def validate(self) -> None:
-        """Raise ``FormatError`` naming the offending field."""
+        """Raise ``FormatError`` naming the offending field (``check_bounds``: the bounds of the fields
+        that have options)."""
         def bad(fld, problem):
             raise FormatError("<network config>", fld, problem)
 
-        def pos_int(fld, v, allow_zero=False, most=1 << 16):  # the bound keeps a forged card from allocating terabytes
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not (0 if allow_zero else 1) <= v <= most:
-                bad(fld, f"must be a {'non-negative' if allow_zero else 'positive'} integer up to {most}, got {v!r}")
+        def pos_int(fld, v, most=1 << 16):  # the bound keeps a forged card from allocating terabytes
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= most:
+                bad(fld, f"must be a positive integer up to {most}, got {v!r}")
 
-        if self.branch not in BRANCHES:
-            bad("branch", f"must be one of {BRANCHES}, got {self.branch!r}")
+        check_bounds(self, "<network config>")
         if (self.n_leds is None) == (self.raw_inputs is None):
             bad("n_leds", "give exactly one of n_leds (pattern mode) and raw_inputs (raw-input mode)")
         if self.n_leds is not None:
             pos_int("n_leds", self.n_leds, most=1 << 22)
             for fld, present in (("m_sensitive", self.has_sensitive), ("m_insensitive", self.has_insensitive)):
                 v = getattr(self, fld)
-                pos_int(fld, v, allow_zero=True)
                 if present and v == 0:
                     bad(fld, f"the {fld[2:]} branch needs at least one measurement")
                 if not present and v != 0:

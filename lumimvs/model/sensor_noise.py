@@ -23,12 +23,14 @@ pattern weights, exposure included. Without salt the noise has mean zero: ``E[re
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any
 
+import click
 import torch
 
+from lumimvs.cli_config import check_bounds
+from lumimvs.cli_types import NON_NEGATIVE, POSITIVE, SHARE, bounded, finite
 from lumimvs.errors import FormatError
 
 OUTLIER_KINDS = ("student_t", "salt")
@@ -42,37 +44,37 @@ _VAR_FLOOR = 1e-30
 class SensorNoiseConfig:
     """Parameters of the physical photo noise (``noisy_measurements``)."""
 
-    full_well: float = 20000.0
+    full_well: float = bounded(20000.0, POSITIVE)
     """Electrons at the full-scale pixel value: shot noise of a pixel at ``u`` of full scale has
     std ``sqrt(u / full_well)`` (full-scale units). The simulator's default is 20000."""
 
-    read_noise: float = 3.0
+    read_noise: float = bounded(3.0, NON_NEGATIVE)
     """Read noise, electrons (std): ``read_noise / full_well`` of full scale per pixel."""
 
-    headroom: float = 1.25
+    headroom: float = bounded(1.25, finite(1))
     """Exposure: a photo's full scale is this times its brightest value over the batch (``>= 1``; the
     simulator's ``exposure_headroom``)."""
 
-    relative_sigma: float = 0.0
+    relative_sigma: float = bounded(0.0, NON_NEGATIVE)
     """Per-pixel noise proportional to the pixel value, ``u * N(0, relative_sigma)`` (0 = none): the
     Monte Carlo noise of a path-traced photo is roughly this."""
 
-    gain_sigma: float = 0.0
+    gain_sigma: float = bounded(0.0, NON_NEGATIVE)
     """Per-photo multiplicative gain error ``N(1, gain_sigma)`` (0 = none). Each lumitexel of a batch
     stands for a pixel of another photo (random points at random views), so it is drawn per
     lumitexel and photo."""
 
-    outlier_share: float = 0.0
+    outlier_share: float = bounded(0.0, SHARE)
     """Share of the pixels (per photo) that are outliers (0 = none)."""
 
-    outlier_kind: str = "student_t"
+    outlier_kind: str = bounded("student_t", click.Choice(OUTLIER_KINDS))
     """``student_t``: an outlier pixel gets ``outlier_scale * t(outlier_dof)`` of full scale on top of
     its noise (mean 0); ``salt``: it reads full scale (1), as a hot or saturated pixel does."""
 
-    outlier_scale: float = 0.05
+    outlier_scale: float = bounded(0.05, NON_NEGATIVE)
     """Scale of the Student-t outliers, in full-scale units."""
 
-    outlier_dof: int = 3
+    outlier_dof: int = bounded(3, click.IntRange(min=3))
     """Degrees of freedom of the Student-t outliers, an integer ``>= 3`` (so their variance
     ``outlier_scale^2 dof / (dof - 2)`` is finite; drawn as a normal over a root mean of ``dof``
     squared normals)."""
@@ -81,24 +83,8 @@ class SensorNoiseConfig:
         self.validate()
 
     def validate(self, source: str = "<sensor noise config>") -> None:
-        """Raise ``FormatError`` naming the offending field."""
-        def num(fld):
-            v = getattr(self, fld)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise FormatError(source, fld, f"must be a finite number, got {v!r}")
-            return v
-
-        for fld, ok, want in (("full_well", lambda v: v > 0, "> 0"), ("read_noise", lambda v: v >= 0, ">= 0"),
-                              ("headroom", lambda v: v >= 1, ">= 1"), ("relative_sigma", lambda v: v >= 0, ">= 0"),
-                              ("gain_sigma", lambda v: v >= 0, ">= 0"), ("outlier_share", lambda v: 0 <= v <= 1, "in [0, 1]"),
-                              ("outlier_scale", lambda v: v >= 0, ">= 0")):
-            if not ok(num(fld)):
-                raise FormatError(source, fld, f"must be {want}, got {getattr(self, fld)!r}")
-        dof = self.outlier_dof
-        if isinstance(dof, bool) or not isinstance(dof, int) or dof < 3:
-            raise FormatError(source, "outlier_dof", f"must be an integer >= 3, got {dof!r}")
-        if self.outlier_kind not in OUTLIER_KINDS:
-            raise FormatError(source, "outlier_kind", f"must be one of {OUTLIER_KINDS}, got {self.outlier_kind!r}")
+        """Raise ``FormatError`` naming the offending field: each field's bounds (``check_bounds``)."""
+        check_bounds(self, source)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

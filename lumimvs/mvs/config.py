@@ -6,39 +6,46 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
+import click
 import torch
 
+from lumimvs.cli_config import check_bounds
+from lumimvs.cli_types import MAX_VIEWS, NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, POSITIVE_INT, bounded, finite
 from lumimvs.errors import LumimvsError
 from lumimvs.mvs.backends import backend_names
 
 MAX_COST = 2.0
+#: A triangulation angle, degrees.
+ANGLE = finite(0, 180)
+#: Iterations of a pass (1000 is far past convergence: COLMAP's default is 5).
+ITERATIONS = click.IntRange(0, 1000)
 
 
 @dataclass
 class PatchMatchConfig:
     """PatchMatch options (COLMAP's names and defaults where COLMAP has the option)."""
 
-    depth_min: float | None = None
+    depth_min: float | None = bounded(None, POSITIVE)
     """Smallest depth (camera z, mm) of a hypothesis; None: from ``working_volume_*`` per view."""
-    depth_max: float | None = None
+    depth_max: float | None = bounded(None, POSITIVE)
     """Largest depth (camera z, mm); None: from ``working_volume_*`` per view."""
     working_volume_min: tuple[float, float, float] = (-75.0, -75.0, -30.0)
     """Lower corner of the working volume in the world (turntable) frame, mm (lumimvs)."""
     working_volume_max: tuple[float, float, float] = (75.0, 75.0, 120.0)
     """Upper corner of the working volume, mm. As the object turns, the depth range of a view covers
     the volume swept around the turntable axis (+z) (lumimvs)."""
-    window_radius: int = 5
+    window_radius: int = bounded(5, click.IntRange(0, 32))
     """Half size of the matching window in pixels (COLMAP 5)."""
-    window_step: int = 2
+    window_step: int = bounded(2, click.IntRange(1, 16))
     """Step between window samples in pixels (lumimvs 2, COLMAP 1): every other row and column of
     the window, as Gipuma (Galliani et al. 2015) samples it -- 36 instead of 121 samples at radius
     5. Measured on the glossy-blob capture (256 x 188, 24 views, features): 2.4x faster, and
     accuracy / completeness at 1 mm 74.7 / 24.4 % against 71.3 / 23.1 % with step 1."""
     sigma_spatial: float = -1.0
     """Spatial sigma of the bilateral weights in pixels; <= 0 means ``window_radius`` (COLMAP -1)."""
-    sigma_color: float = 0.2
+    sigma_color: float = bounded(0.2, POSITIVE)
     """Colour sigma of the bilateral weights, in image units (COLMAP 0.2 for grey values in [0, 1])."""
-    mean_sigma: float | None = None
+    mean_sigma: float | None = bounded(None, NON_NEGATIVE)
     """Relative to the reference image's RMS channel deviation (inside its mask); > 0 adds
     ``1 - exp(-|m_src - m_ref|^2 / (2 C (mean_sigma * rms)^2))`` to each source's ``1 - NCC``,
     ``m`` the bilateral-weighted window means of the C channels; 0: NCC only, as COLMAP (lumimvs).
@@ -52,15 +59,15 @@ class PatchMatchConfig:
     77.1 %, 0.12 86.5 / 84.2 %, 0.24 90.5 / 87.0 %, 0.48 94.3 / 88.9 %, 0.96 89.0 / 85.4 %, 2.0
     81.5 / 78.6 % (the values up to 0.48 were run as absolute sigmas, converted with the views'
     RMS of 2.45-2.63)."""
-    min_triangulation_angle: float = 1.0
+    min_triangulation_angle: float = bounded(1.0, ANGLE)
     """Degrees; sources with a smaller triangulation angle at the hypothesis point get the max cost."""
     incident_angle_sigma: float = 0.9
     """COLMAP's incident-angle prior of view selection; unused (a hard back-facing test instead)."""
-    num_iterations: int = 5
+    num_iterations: int = bounded(5, ITERATIONS)
     """Iterations; one iteration = a red and a black checkerboard pass (COLMAP 5 sweeps)."""
     geom_consistency: bool = True
     """Run a geometric-consistency pass after the photometric pass (COLMAP True)."""
-    geom_num_iterations: int | None = None
+    geom_num_iterations: int | None = bounded(None, ITERATIONS)
     """Iterations of the geometric pass, which starts from the photometric maps; None:
     ``num_iterations`` (COLMAP). Fewer trade completeness for time. Measured from the same
     photometric maps (512 x 375, 24 views), accuracy / completeness at 1 mm with 5 and 2: learned
@@ -68,56 +75,56 @@ class PatchMatchConfig:
     90.2 / 52.8 and 92.1 / 52.4 %, on brushed-torus 39.4 / 22.0 and 39.0 / 19.7 %, glossy-blob
     with 5 % measurement noise 94.2 / 85.2 and 94.8 / 84.0 %; fullon 16.2 / 4.3 and 14.8 / 3.5 %,
     albedo-normal 30.1 / 13.8 and 29.8 / 12.9 %. 2 iterations take 0.4 x the time of 5."""
-    geom_consistency_regularizer: float = 0.3
+    geom_consistency_regularizer: float = bounded(0.3, NON_NEGATIVE)
     """Weight of the forward-backward reprojection error (pixels) in the geometric cost (COLMAP 0.3)."""
-    geom_consistency_max_cost: float = 3.0
+    geom_consistency_max_cost: float = bounded(3.0, NON_NEGATIVE)
     """Clamp of the forward-backward error term, pixels (COLMAP 3)."""
     filter: bool = True
     """Filter the final maps (COLMAP True)."""
     filter_min_ncc: float = 0.1
     """A source counts as consistent only with NCC >= this (COLMAP 0.1)."""
-    filter_min_triangulation_angle: float = 3.0
+    filter_min_triangulation_angle: float = bounded(3.0, ANGLE)
     """Degrees; a source counts as consistent only at least this triangulation angle (COLMAP 3)."""
-    filter_min_num_consistent: int = 2
+    filter_min_num_consistent: int = bounded(2, NON_NEGATIVE_INT)
     """Keep a pixel with at least this many consistent sources (COLMAP 2)."""
-    filter_geom_consistency_max_cost: float = 1.0
+    filter_geom_consistency_max_cost: float = bounded(1.0, NON_NEGATIVE)
     """Geometric pass: a consistent source has a forward-backward error <= this, pixels (COLMAP 1)."""
-    num_source_views: int = 6
+    num_source_views: int = bounded(6, click.IntRange(1, MAX_VIEWS - 1))
     """Source views per reference view: the nearest by optical-axis angle (lumimvs). On a 24-view
     turntable 6 reach +-45 deg: the wider baselines give more depth precision per pixel of matching
     error. Measured on the glossy-blob capture (512 x 375, learned features, NCC only): accuracy /
     completeness at 1 mm 76.0 / 61.5 % with 4 sources (top 2), 77.8 / 74.0 % with 6 (top 3)."""
-    top_k_views: int = 3
+    top_k_views: int = bounded(3, POSITIVE_INT)
     """Multi-view cost = mean of the k best per-source costs (lumimvs; replaces view selection).
     Measured with learned features at 6 sources (docs/results.md), accuracy / completeness at 1
     mm: the best 3 give 95.9 / 90.4 % on the glossy blob, 90.2 / 49.4 % on the concave bowl and
     45.6 / 21.7 % on the brushed torus; all 6 give 93.5 / 72.9, 74.2 / 31.1 and 59.9 / 38.0 %."""
-    view_selection: str = "hypothesis"
+    view_selection: str = bounded("hypothesis", click.Choice(["hypothesis", "pixel"]))
     """Whose k best sources make the mean: ``"hypothesis"`` -- each hypothesis its own (lumimvs'
     first rule); ``"pixel"`` -- those of the pixel's current hypothesis, shared by every
     hypothesis the pixel tries in a half-pass (COLMAP's view selection is per pixel, too), so that
     a wrong depth cannot pick the k sources where it happens to match. Measured on the brushed
     torus (learned features, 6 sources, best 3; docs/results.md): accuracy / completeness at 1 mm
     45.5 / 16.9 % per pixel against 45.6 / 21.7 % per hypothesis, so the default stays."""
-    cost_truncation: float | None = None
+    cost_truncation: float | None = bounded(None, POSITIVE)
     """Each source's photometric cost is clamped at this before the top-k mean (lumimvs; ``None``:
     no clamp, i.e. the maximum cost 2). A clamped source (occluded, or seen at a grazing angle)
     costs every hypothesis the same, so it no longer pulls the mean of all sources. Measured with
     the mean of all 6 sources, clamped at 0.6: between the best 3 and the unclamped mean of 6 on
     the torus, below the best 3 on the blob and the bowl (docs/results.md)."""
-    propagation_distances: tuple[int, ...] = (1, 5)
+    propagation_distances: tuple[int, ...] = bounded((1, 5), POSITIVE_INT)
     """Odd pixel distances of the up/down/left/right propagation neighbours (lumimvs; Gipuma's pattern)."""
-    depth_perturbation: float = 0.1
+    depth_perturbation: float = bounded(0.1, NON_NEGATIVE)
     """First-iteration depth perturbation, a fraction of the depth range; halved every iteration."""
-    normal_perturbation: float = 0.5
+    normal_perturbation: float = bounded(0.5, NON_NEGATIVE)
     """First-iteration normal perturbation (std of a Gaussian added to the unit normal); halved likewise."""
-    min_variance: float = 1e-8
+    min_variance: float = bounded(1e-8, NON_NEGATIVE)
     """Windows whose summed channel variance (ref or source) is below this get the max cost."""
-    chunk_size: int = 512
+    chunk_size: int = bounded(512, POSITIVE_INT)
     """Pixels evaluated at once; memory ~ chunk_size * window pixels * sources * (C + 4) * 4 bytes * ~4
     (~40 MB at the defaults). 512 measured fastest on the CPU (larger chunks cost page faults: 2048 was
     1.75x slower); raise it on a GPU."""
-    seed: int = 0
+    seed: int = bounded(0, NON_NEGATIVE_INT)
     """Seed of the random initialisation and refinement."""
     backend: str = "auto"
     """Cost kernel: "torch" (batched tensor ops, any device), "numba" (fused CPU kernel of
@@ -125,21 +132,10 @@ class PatchMatchConfig:
     "auto" (numba for CPU tensors, torch elsewhere). The two agree up to float rounding (lumimvs)."""
 
     def __post_init__(self):
-        if self.mean_sigma is not None and self.mean_sigma < 0:
-            raise LumimvsError("PatchMatchConfig: mean_sigma must be >= 0 (0: off)")
-        if self.window_radius < 0 or self.window_step < 1:
-            raise LumimvsError("PatchMatchConfig: window_radius must be >= 0 and window_step >= 1")
-        if any(d < 1 or d % 2 == 0 for d in self.propagation_distances):
+        check_bounds(self)  # each field's own bounds, those of its option; the rules over several fields follow
+        if any(d % 2 == 0 for d in self.propagation_distances):
             raise LumimvsError("PatchMatchConfig: propagation_distances must be odd positive integers "
                                "(neighbours of the other checkerboard colour)")
-        if self.num_iterations < 0 or (self.geom_num_iterations is not None and self.geom_num_iterations < 0):
-            raise LumimvsError("PatchMatchConfig: num_iterations and geom_num_iterations must be >= 0")
-        if self.view_selection not in ("hypothesis", "pixel"):
-            raise LumimvsError(f"PatchMatchConfig: view_selection must be 'hypothesis' or 'pixel', got {self.view_selection!r}")
-        if self.cost_truncation is not None and not self.cost_truncation > 0:
-            raise LumimvsError("PatchMatchConfig: cost_truncation must be > 0 (or None: off)")
-        if self.top_k_views < 1 or self.num_source_views < 1:
-            raise LumimvsError("PatchMatchConfig: num_source_views and top_k_views must be >= 1")
         if (self.depth_min is None) != (self.depth_max is None):
             raise LumimvsError("PatchMatchConfig: give both depth_min and depth_max, or neither")
         if self.depth_min is not None and not (0 < self.depth_min < self.depth_max):

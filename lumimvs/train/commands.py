@@ -2,8 +2,8 @@
 
 The options of ``train`` are generated from ``TrainConfig`` (and from the fields of
 ``NetworkConfig`` and ``SensorNoiseConfig`` it takes), those of ``evaluate-model``'s sampler from
-``SamplingConfig`` (``lumimvs.cli_config``): a field added with a docstring is an option. The
-tables below only give bounds and the names older than the generator.
+``SamplingConfig`` (``lumimvs.cli_config``): a field added with a docstring is an option, typed
+and bounded by its field. The tables below only give metavars and the names older than the generator.
 """
 
 from __future__ import annotations
@@ -13,69 +13,48 @@ from pathlib import Path
 
 import click
 
-from lumimvs.cli_config import ConfigOptions, Preset, preset_option, with_values
-from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE, SHARE, finite
+from lumimvs.cli_config import ConfigOptions, Preset, field_cli, preset_option, with_values
+from lumimvs.cli_types import OUT_DIR
 from lumimvs.errors import LumimvsError
-from lumimvs.model.network_config import BRANCHES, NetworkConfig
-from lumimvs.model.sensor_noise import OUTLIER_KINDS, SensorNoiseConfig
+from lumimvs.model.network_config import NetworkConfig
+from lumimvs.model.sensor_noise import SensorNoiseConfig
 from lumimvs.render.sampling import SamplingConfig
 from lumimvs.train.config import TrainConfig
+from lumimvs.train.tasks.lightstage import SAMPLING_FIELDS
 
-#: Bounds and names of the sampler's fields, shared by ``train`` (``TrainConfig``) and ``evaluate-model``
-#: (``SamplingConfig``).
-SAMPLER_OPTIONS = {
-    "occlusion": {"type": SHARE},
-    "metal_share": {"type": SHARE},
-    "max_pair_angle": {"type": finite(0, 180, min_open=True), "metavar": "DEG"},
-    "cluster_size": {"type": click.IntRange(min=1)},
-    "cluster_radius": {"type": POSITIVE, "metavar": "MM"},
-    "led_gain_sigma": {"type": NON_NEGATIVE, "metavar": "SIGMA", "aliases": ["--led-gain"]},
-    "view_gain_sigma": {"type": NON_NEGATIVE, "metavar": "SIGMA", "aliases": ["--view-gain"]},
-    "interreflection": {"type": SHARE},
-    "interreflection_strength": {"type": NON_NEGATIVE},
-    "conductor_share": {"type": SHARE},
-    "conductor_fresnel": {},
-    "exact_dielectric_share": {"type": SHARE},
+#: Names of the sampler's options, shared by ``train`` (``TrainConfig``) and ``evaluate-model``
+#: (``SamplingConfig``, whose fields take the values of ``TrainConfig``'s: their bounds are those).
+SAMPLER_NAMES = {
+    "max_pair_angle": {"metavar": "DEG"},
+    "cluster_radius": {"metavar": "MM"},
+    "led_gain_sigma": {"metavar": "SIGMA", "aliases": ["--led-gain"]},
+    "view_gain_sigma": {"metavar": "SIGMA", "aliases": ["--view-gain"]},
 }
 #: The sampler's domain-randomisation fields (printed by ``evaluate-model`` only when given).
 RANDOMISATION = ("led_gain_sigma", "view_gain_sigma", "interreflection", "interreflection_strength", "conductor_share",
                  "conductor_fresnel", "exact_dielectric_share")
-#: Bounds of ``TrainConfig``'s fields: those of ``TrainConfig.validate``.
-TRAIN_OPTIONS = {
-    **SAMPLER_OPTIONS,
+#: Names of ``TrainConfig``'s options beyond the generated ones (the bounds are the fields').
+TRAIN_NAMES = {
+    **SAMPLER_NAMES,
     "rig": {"metavar": "PRESET|RIG.json", "show_default": False},  # a new run names its rig
-    **{f: {"type": click.IntRange(min=0)} for f in ("steps_sensitive", "steps_insensitive", "steps_joint", "seed")},
-    **{f: {"type": click.IntRange(min=2)} for f in ("k", "eval_batches")},
-    **{f: {"type": click.IntRange(min=1)} for f in ("checkpoint_every", "log_every", "threads")},
-    "lr": {"type": POSITIVE},
-    "lam": {"type": NON_NEGATIVE},
-    "reg_kind": {"type": click.Choice(["fro", "l1", "rows"])},
-    "noise_sigma": {"type": finite(0, 1, max_open=True)},
     "init": {"metavar": "MODEL"},
 }
 #: ``TrainConfig`` fields set by other options: ``network`` by ``NETWORK``'s, ``sensor_noise`` by ``--noise``.
 TRAIN_EXCLUDE = ("network", "sensor_noise")
-#: Bounds and the older names of the physical-noise fields.
-NOISE_OPTIONS = {
-    "full_well": {"type": POSITIVE, "metavar": "E"},
-    "read_noise": {"type": NON_NEGATIVE, "metavar": "E"},
-    "headroom": {"type": finite(1)},
-    "relative_sigma": {"type": NON_NEGATIVE, "metavar": "SIGMA", "aliases": ["--relative-noise"]},
-    "gain_sigma": {"type": NON_NEGATIVE, "metavar": "SIGMA", "aliases": ["--gain-noise"]},
-    "outlier_share": {"type": SHARE},
-    "outlier_kind": {"type": click.Choice(list(OUTLIER_KINDS))},
-    "outlier_scale": {"type": NON_NEGATIVE},
-    "outlier_dof": {"type": click.IntRange(min=3)},
+#: Metavars and the older names of the physical-noise options.
+NOISE_NAMES = {
+    "full_well": {"metavar": "E"},
+    "read_noise": {"metavar": "E"},
+    "relative_sigma": {"metavar": "SIGMA", "aliases": ["--relative-noise"]},
+    "gain_sigma": {"metavar": "SIGMA", "aliases": ["--gain-noise"]},
 }
 
-TRAIN = ConfigOptions(TrainConfig, exclude=TRAIN_EXCLUDE, overrides=TRAIN_OPTIONS)
-NETWORK = ConfigOptions(NetworkConfig, prefix="network_", only=("m_sensitive", "m_insensitive", "branch"),
-                        overrides={"m_sensitive": {"type": click.IntRange(min=0)},
-                                   "m_insensitive": {"type": click.IntRange(min=0)},
-                                   "branch": {"type": click.Choice(list(BRANCHES))}})
-NOISE = ConfigOptions(SensorNoiseConfig, prefix="noise_", overrides=NOISE_OPTIONS,
+TRAIN = ConfigOptions(TrainConfig, exclude=TRAIN_EXCLUDE, overrides=TRAIN_NAMES)
+NETWORK = ConfigOptions(NetworkConfig, prefix="network_", only=("m_sensitive", "m_insensitive", "branch"))
+NOISE = ConfigOptions(SensorNoiseConfig, prefix="noise_", overrides=NOISE_NAMES,
                       help_prefix="Physical noise (--noise physical): ")
-SAMPLER = ConfigOptions(SamplingConfig, only=tuple(SAMPLER_OPTIONS), overrides=SAMPLER_OPTIONS)
+SAMPLER = ConfigOptions(SamplingConfig, only=SAMPLING_FIELDS,
+                        overrides={f: {**field_cli(TrainConfig, f), **SAMPLER_NAMES.get(f, {})} for f in SAMPLING_FIELDS})
 
 #: ``lumimvs train --preset NAME``: the training recipes of the README and docs/results.md.
 TRAIN_PRESETS = {

@@ -7,13 +7,14 @@ first saved, so an older run still resumes (``lumimvs.train.runs.check_same_conf
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-import numpy as np
+import click
 
+from lumimvs.cli_config import check_bounds
+from lumimvs.cli_types import NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, POSITIVE_INT, SHARE, bounded, finite
 from lumimvs.errors import FormatError
 from lumimvs.model.network import NetworkConfig
 from lumimvs.model.sensor_noise import SensorNoiseConfig
@@ -28,6 +29,8 @@ LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_an
                 "cluster_radius": 3.0, "sensor_noise": None, "led_gain_sigma": 0.0, "view_gain_sigma": 0.0,
                 "interreflection": 0.0, "interreflection_strength": 0.3, "freeze_patterns": False,
                 "conductor_share": 0.0, "conductor_fresnel": "exact", "exact_dielectric_share": 0.0}
+#: Readings of the regulariser (``lumimvs.model.loss.regularizer``).
+REG_KINDS = ("fro", "l1", "rows")
 
 
 @dataclass
@@ -37,30 +40,30 @@ class TrainConfig:
     rig: str = "lightstage-paper"
     """Rig: a preset name (``lightstage-paper``, ``lightstage-lite``) or the path of a ``rig.json``."""
 
-    steps_sensitive: int = 100_000
+    steps_sensitive: int = bounded(100_000, NON_NEGATIVE_INT)
     """Steps of phase 1, the intensity-sensitive branch alone (the paper: 100K). Forced to 0 when that
     branch is absent or the model has a single branch."""
 
-    steps_insensitive: int = 100_000
+    steps_insensitive: int = bounded(100_000, NON_NEGATIVE_INT)
     """Steps of phase 2, the intensity-insensitive branch alone (the paper: 100K). Forced to 0 like
     ``steps_sensitive``."""
 
-    steps_joint: int = 300_000
+    steps_joint: int = bounded(300_000, NON_NEGATIVE_INT)
     """Steps of phase 3, the whole network with the combine layer and regulariser (the paper: 300K)."""
 
-    k: int = 25
+    k: int = bounded(25, click.IntRange(min=2))
     """Point pairs per batch (the paper: 25; L_main of uninformative features is about k ln k)."""
 
-    lr: float = 1e-4
+    lr: float = bounded(1e-4, POSITIVE)
     """Adam learning rate (the paper: 1e-4); each phase starts a fresh Adam."""
 
-    lam: float = 3.0
+    lam: float = bounded(3.0, NON_NEGATIVE)
     """Weight of the regulariser ``||W_combine||`` in the joint phase (the paper: 3)."""
 
-    reg_kind: str = "fro"
+    reg_kind: str = bounded("fro", click.Choice(REG_KINDS))
     """Reading of the regulariser (``lumimvs.model.loss.regularizer``): ``fro``, ``l1`` or ``rows``."""
 
-    noise_sigma: float = 0.01
+    noise_sigma: float = bounded(0.01, finite(0, 1, max_open=True))
     """Std of the multiplicative ``N(1, sigma)`` measurement noise in training (the paper: 1 %).
     Copied into the network configuration's ``noise_sigma``."""
 
@@ -69,40 +72,40 @@ class TrainConfig:
     a ``lumimvs.model.sensor_noise.SensorNoiseConfig`` or a dict of its fields; the measurements are
     rebuilt from noisy positive and negative photos. Copied into the network configuration."""
 
-    occlusion: float = 0.0
+    occlusion: float = bounded(0.0, SHARE)
     """Share of the training points self-shadowed by a random occluder fixed in the object frame
     (``lumimvs.render.sampling.SamplingConfig.occlusion``; 0 = the paper's unoccluded generator)."""
 
-    metal_share: float = 0.0
+    metal_share: float = bounded(0.0, SHARE)
     """Share of the training points whose material is redrawn from a brushed-metal prior (dark,
     shiny, strongly anisotropic; ``lumimvs.render.sampling.SamplingConfig.metal_share``; 0 = the
     paper's generator)."""
 
-    max_pair_angle: float | None = None
+    max_pair_angle: float | None = bounded(None, finite(0, 180, min_open=True))
     """Largest turntable angle (degrees) between the two views of a training pair
     (``lumimvs.render.sampling.SamplingConfig.max_pair_angle``; ``None`` = any, the paper's generator)."""
 
-    cluster_size: int = 1
+    cluster_size: int = bounded(1, POSITIVE_INT)
     """Training points per cluster of neighbours a few mm apart, same material, same views
     (``lumimvs.render.sampling.SamplingConfig.cluster_size``; 1 = independent points, the paper's generator)."""
 
-    cluster_radius: float = 3.0
+    cluster_radius: float = bounded(3.0, POSITIVE)
     """Largest distance (mm) of a cluster's neighbours from its anchor."""
 
-    led_gain_sigma: float = 0.0
+    led_gain_sigma: float = bounded(0.0, NON_NEGATIVE)
     """LED calibration error: per-LED factors ``N(1, sigma)`` shared by a batch
     (``lumimvs.render.sampling.SamplingConfig.led_gain_sigma``; 0 = the paper's generator)."""
 
-    view_gain_sigma: float = 0.0
+    view_gain_sigma: float = bounded(0.0, NON_NEGATIVE)
     """Camera gain error per view (``SamplingConfig.view_gain_sigma``; 0 = the paper's generator)."""
 
-    interreflection: float = 0.0
+    interreflection: float = bounded(0.0, SHARE)
     """Share of the points given a smooth interreflection term (``SamplingConfig.interreflection``; 0 = none)."""
 
-    interreflection_strength: float = 0.3
+    interreflection_strength: float = bounded(0.3, NON_NEGATIVE)
     """Largest strength of that term, relative to the lumitexel's mean (``SamplingConfig.interreflection_strength``)."""
 
-    conductor_share: float = 0.0
+    conductor_share: float = bounded(0.0, SHARE)
     """Share of the training points redrawn as conductors: real metals' complex indices of refraction,
     little diffuse, a metal's specular scale (``SamplingConfig.conductor_share``; 0 = the paper's
     generator, Schlick's Fresnel at F0 = 0.04 only)."""
@@ -111,7 +114,7 @@ class TrainConfig:
     """Fresnel of those conductors: ``exact`` (of the complex index) or ``schlick`` (Schlick's with the
     metal's normal-incidence reflectance as F0; ``SamplingConfig.conductor_fresnel``)."""
 
-    exact_dielectric_share: float = 0.0
+    exact_dielectric_share: float = bounded(0.0, SHARE)
     """Share of the other training points given a dielectric's exact Fresnel of an IOR in [1.3, 1.8]
     instead of Schlick's at F0 = 0.04 (``SamplingConfig.exact_dielectric_share``; 0 = the paper's)."""
 
@@ -124,7 +127,7 @@ class TrainConfig:
     networks after them, so that captures already photographed with the initial model's patterns
     (``init``) stay valid for the fine-tuned model."""
 
-    seed: int = 0
+    seed: int = bounded(0, NON_NEGATIVE_INT)
     """Seed of the network initialisation, the training samples and the noise."""
 
     network: NetworkConfig | dict | None = None
@@ -132,20 +135,20 @@ class TrainConfig:
     (defaults: 3 sensitive + 5 insensitive measurements, 8 + 8 code entries). ``n_leds`` is taken from
     the rig; a pattern-mode network is required."""
 
-    checkpoint_every: int = 1000
+    checkpoint_every: int = bounded(1000, POSITIVE_INT)
     """Write ``checkpoints/last.pt`` every this many steps (and always at the end and on Ctrl-C)."""
 
-    log_every: int = 100
+    log_every: int = bounded(100, POSITIVE_INT)
     """Append a record to ``log.jsonl`` every this many steps (mean loss of the steps since the last record)."""
 
-    eval_batches: int = DEFAULT_BATCHES
+    eval_batches: int = bounded(DEFAULT_BATCHES, click.IntRange(min=2))
     """Batches of the held-out evaluation of the final model (its card's ``heldout_loss``)."""
 
     device: str = "auto"
     """``auto`` (CUDA if available, else CPU), ``cpu`` or ``cuda`` (or ``cuda:N``). Rendering is on the CPU.
     May differ on resume (see the module docstring for what that does to exactness)."""
 
-    threads: int | None = None
+    threads: int | None = bounded(None, POSITIVE_INT)
     """``torch.set_num_threads`` for the run; ``None`` keeps PyTorch's default. Keep it for an exact resume."""
 
     def __post_init__(self):
@@ -185,50 +188,16 @@ class TrainConfig:
 
     # ------------------------------------------------------------------ checks
     def validate(self) -> None:
-        """Raise ``FormatError`` naming the offending field."""
+        """Raise ``FormatError`` naming the offending field (``check_bounds``: each field's own bounds,
+        those of its option)."""
         def bad(fld, problem):
             raise FormatError("<train config>", fld, problem)
 
-        def int_field(fld, lo):
-            v = getattr(self, fld)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                bad(fld, f"must be an integer >= {lo}, got {v!r}")
-
         if not isinstance(self.rig, (str, Path)) or not str(self.rig):
             bad("rig", f"must be a preset name or a rig.json path, got {self.rig!r}")
-        for fld in ("steps_sensitive", "steps_insensitive", "steps_joint", "seed"):
-            int_field(fld, 0)
-        for fld in ("k", "eval_batches"):
-            int_field(fld, 2)
-        for fld in ("checkpoint_every", "log_every"):
-            int_field(fld, 1)
-        for fld, positive in (("lr", True), ("lam", False)):
-            v = getattr(self, fld)
-            if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-                    or (v <= 0 if positive else v < 0)):
-                bad(fld, f"must be a finite number {'> 0' if positive else '>= 0'}, got {v!r}")
-        if self.reg_kind not in ("fro", "l1", "rows"):
-            bad("reg_kind", f"must be 'fro', 'l1' or 'rows', got {self.reg_kind!r}")
-        if not (isinstance(self.noise_sigma, (int, float)) and 0 <= self.noise_sigma < 1):
-            bad("noise_sigma", f"must be in [0, 1), got {self.noise_sigma!r}")
-        if isinstance(self.occlusion, bool) or not (isinstance(self.occlusion, (int, float)) and 0 <= self.occlusion <= 1):
-            bad("occlusion", f"must be in [0, 1], got {self.occlusion!r}")
-        if isinstance(self.metal_share, bool) or not (isinstance(self.metal_share, (int, float)) and 0 <= self.metal_share <= 1):
-            bad("metal_share", f"must be in [0, 1], got {self.metal_share!r}")
-        if self.max_pair_angle is not None and (isinstance(self.max_pair_angle, bool) or not (
-                isinstance(self.max_pair_angle, (int, float)) and 0 < self.max_pair_angle <= 180)):
-            bad("max_pair_angle", f"must be in (0, 180] degrees or null, got {self.max_pair_angle!r}")
-        if isinstance(self.cluster_size, bool) or not isinstance(self.cluster_size, int) or not 1 <= self.cluster_size <= self.k:
+        check_bounds(self, "<train config>")
+        if self.cluster_size > self.k:
             bad("cluster_size", f"must be an integer in [1, k = {self.k}], got {self.cluster_size!r}")
-        if isinstance(self.cluster_radius, bool) or not (isinstance(self.cluster_radius, (int, float))
-                                                         and 0 < self.cluster_radius < math.inf):
-            bad("cluster_radius", f"must be a finite number > 0 (mm), got {self.cluster_radius!r}")
-        for fld, hi in (("led_gain_sigma", math.inf), ("view_gain_sigma", math.inf), ("interreflection", 1.0),
-                        ("interreflection_strength", math.inf), ("conductor_share", 1.0),
-                        ("exact_dielectric_share", 1.0)):
-            v = getattr(self, fld)
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v <= hi and math.isfinite(v)):
-                bad(fld, f"must be a finite number in [0, {hi:g}], got {v!r}")
         if self.conductor_fresnel not in ("exact", "schlick"):
             bad("conductor_fresnel", f"must be 'exact' or 'schlick', got {self.conductor_fresnel!r}")
         if not isinstance(self.freeze_patterns, bool):
@@ -237,8 +206,6 @@ class TrainConfig:
             bad("init", f"must be a model folder, 'default' or null, got {self.init!r}")
         if not isinstance(self.device, str) or not (self.device in ("auto", "cpu") or self.device.startswith("cuda")):
             bad("device", f"must be 'auto', 'cpu' or 'cuda[:N]', got {self.device!r}")
-        if self.threads is not None:
-            int_field("threads", 1)
         if self.network is not None and not isinstance(self.network, (dict, NetworkConfig)):
             bad("network", "must be a NetworkConfig, a dict of its fields, or null")
 
