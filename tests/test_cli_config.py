@@ -16,13 +16,16 @@ from click.testing import CliRunner
 from lumimvs.cli_config import (
     ConfigOptions,
     Preset,
+    build,
+    check_bounds,
     field_docs,
     first_sentence,
     help_text,
     preset_option,
     with_values,
 )
-from lumimvs.cli_types import SHARE, FiniteFloat
+from lumimvs.cli_types import POSITIVE, POSITIVE_INT, SHARE, BoundError, FiniteFloat, bounded
+from lumimvs.errors import FormatError
 
 
 @dataclass
@@ -201,7 +204,7 @@ def test_every_train_config_field_is_an_option_with_its_docstring():
     from lumimvs.train.config import TrainConfig
 
     assert TRAIN.skipped == [] and TRAIN.as_string == [], (
-        "TrainConfig fields of a type with no option: add a type in TRAIN_OPTIONS or exclude them (TRAIN_EXCLUDE)")
+        "TrainConfig fields of a type with no option: give the field a type (cli_types.bounded) or exclude it (TRAIN_EXCLUDE)")
     params = {p.name: p for p in _train_command().params}
     docs = field_docs(TrainConfig)
     for f in dataclasses.fields(TrainConfig):
@@ -232,3 +235,115 @@ def test_no_option_name_or_argument_is_used_twice(command):
     names = [o for p in params for o in [*p.opts, *p.secondary_opts]]
     assert len(names) == len(set(names))
     assert len({p.name for p in params}) == len(params)
+
+
+# ---------------------------------------------------------------------- bounds declared once, on the field
+@dataclass
+class Bounded:
+    """A configuration whose fields state their bounds; its own check is ``check_bounds``."""
+
+    count: int = bounded(3, click.IntRange(1, 9))
+    """How many."""
+
+    share: float = bounded(0.5, SHARE)
+    """A share."""
+
+    radius: float | None = bounded(None, POSITIVE)
+    """An optional radius."""
+
+    sizes: tuple[int, ...] = bounded((1, 2), POSITIVE_INT)
+    """Sizes."""
+
+    kind: str = bounded("a", click.Choice(["a", "b"]))
+    """A kind."""
+
+    def __post_init__(self):
+        check_bounds(self)
+
+
+def _bounded_command():
+    opts = ConfigOptions(Bounded)
+
+    @click.command()
+    @opts
+    def cmd(**params):
+        click.echo(json.dumps(dataclasses.asdict(build(Bounded, opts.take(params)))))
+
+    return cmd
+
+
+@pytest.mark.parametrize("args, option, reason", [
+    (["--count", "10"], "--count", "10 is not in the range 1<=x<=9."),
+    (["--share", "1.5"], "--share", "1.5 is not in the range 0<=x<=1."),
+    (["--radius", "0"], "--radius", "0.0 is not in the range x>0."),
+    (["--sizes", "0"], "--sizes", "0 is not in the range x>=1."),
+    (["--kind", "c"], "--kind", "'c' is not one of 'a', 'b'."),
+])
+def test_a_bound_in_the_metadata_is_a_usage_error_on_the_command_line(args, option, reason):
+    res = CliRunner().invoke(_bounded_command(), args)
+    assert res.exit_code == 2 and option in res.output and reason in res.output
+
+
+@pytest.mark.parametrize("kw, field_name, shown", [
+    (dict(count=10), "count", "10"), (dict(count=0), "count", "0"), (dict(count=2.0), "count", "2.0"),
+    (dict(share=float("nan")), "share", "nan"), (dict(radius=-1.0), "radius", "-1.0"), (dict(sizes=(1, 0)), "sizes", "0"),
+    (dict(kind="c"), "kind", "'c'"), (dict(count=True), "count", "True"),
+])
+def test_the_same_bound_refuses_the_config_built_directly(kw, field_name, shown):
+    with pytest.raises(ValueError, match=f"Bounded: field '{field_name}': .*{shown}") as e:
+        Bounded(**kw)
+    assert isinstance(e.value, BoundError) and isinstance(e.value, FormatError) and e.value.field == field_name
+
+
+def test_values_within_the_bounds_pass_and_the_help_shows_the_range():
+    assert Bounded(count=9, share=0, radius=None, sizes=[3], kind="b").count == 9  # None where the field allows it
+    res = CliRunner().invoke(_bounded_command(), ["--count", "9", "--radius", "2"])
+    assert res.exit_code == 0 and json.loads(res.output)["count"] == 9
+    help_text_ = " ".join(CliRunner().invoke(_bounded_command(), ["--help"]).output.split())
+    assert "1<=x<=9" in help_text_ and "0<=x<=1" in help_text_ and "x>0" in help_text_
+
+
+def _option_sets():
+    from lumimvs.capture.commands import SIMULATE
+    from lumimvs.datasets.commands import DILIGENT_PATCHMATCH, DILIGENT_RECONSTRUCT, DILIGENT_TRAIN
+    from lumimvs.evaluate.commands import FEATURES as RECONSTRUCT_FEATURES
+    from lumimvs.evaluate.commands import PATCHMATCH
+    from lumimvs.features.commands import FEATURES
+    from lumimvs.train.commands import NETWORK, NOISE, TRAIN
+
+    return [TRAIN, NETWORK, NOISE, FEATURES, RECONSTRUCT_FEATURES, PATCHMATCH, SIMULATE, DILIGENT_TRAIN,
+            DILIGENT_RECONSTRUCT, DILIGENT_PATCHMATCH]
+
+
+def test_every_bounded_field_s_option_has_the_field_s_bounds():
+    from lumimvs.datasets.commands import DILIGENT_PATCHMATCH
+
+    checked = 0
+    for opts in _option_sets():
+        for f in dataclasses.fields(opts.cls):
+            kind = f.metadata.get("cli", {}).get("type")
+            if kind is None or f.name not in opts.options:
+                continue
+            if opts is DILIGENT_PATCHMATCH and f.name == "num_iterations":
+                continue  # stricter than the field: diligent reconstruct runs at least one iteration
+            assert opts.options[f.name].kwargs["type"] is kind, f"{opts.cls.__name__}.{f.name}"
+            checked += 1
+    assert checked > 60
+
+
+def test_the_configs_refuse_what_their_options_refuse():
+    from lumimvs.model.sensor_noise import SensorNoiseConfig
+    from lumimvs.mvs.config import PatchMatchConfig
+    from lumimvs.train.commands import SAMPLER
+    from lumimvs.train.config import TrainConfig
+
+    # SamplingConfig's options take TrainConfig's fields' bounds: the training distribution's settings
+    assert SAMPLER.options["occlusion"].kwargs["type"] is TrainConfig.__dataclass_fields__["occlusion"].metadata["cli"]["type"]
+    with pytest.raises(ValueError, match=r"<train config>: field 'k': 1 is not in the range x>=2"):
+        TrainConfig(k=1).validate()
+    with pytest.raises(ValueError, match=r"PatchMatchConfig: field 'window_radius': 33 is not in the range 0<=x<=32"):
+        PatchMatchConfig(window_radius=33)
+    with pytest.raises(ValueError, match=r"field 'outlier_dof': 2 is not in the range x>=3"):
+        SensorNoiseConfig(outlier_dof=2)
+    help_text_ = " ".join(_train_command().get_help(click.Context(_train_command())).split())
+    assert "--k INTEGER RANGE" in help_text_ and "x>=2" in help_text_
