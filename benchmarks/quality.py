@@ -19,6 +19,10 @@ features reconstruction).
 the default scenes are then those it can render (glossy-blob and the ``mitsuba-*`` scenes), the
 cache is ``OUT/TAG-mitsuba-Nspp/``, the record ``quality-mitsuba.json`` (``--quick``: 1/8 scale,
 Mitsuba's pixels must stay square; 6 views, 16 spp).
+``--capture SCENE=DIR`` (repeatable): reconstruct the capture in ``DIR`` for ``SCENE`` instead of
+simulating one (a capture rendered before, e.g. by ``lumimvs simulate --renderer mitsuba``, or a
+real one with a ground truth in ``DIR/gt``); the table then holds only the scenes named so, and
+the record is ``quality-captures.json`` (with ``--renderer mitsuba``: ``quality-mitsuba.json``).
 """
 
 from __future__ import annotations
@@ -56,7 +60,15 @@ def main(argv=None):
     ap.add_argument("--adapt", type=int, nargs="?", const=1, default=None, metavar="ROUNDS",
                     help="also adapt the features to each capture (lumimvs reconstruct --adapt), ROUNDS rounds")
     ap.add_argument("--spp", type=int, default=None, help="Mitsuba samples per pixel (default 64, --quick 16)")
+    ap.add_argument("--capture", action="append", default=[], metavar="SCENE=DIR",
+                    help="use this existing capture for SCENE instead of simulating one (repeatable)")
     args = ap.parse_args(argv)
+    given = {}
+    for item in args.capture:
+        scene, sep, folder = item.partition("=")
+        if not sep or not Path(folder, "capture.json").is_file():
+            sys.exit(f"quality.py: --capture {item!r}: want SCENE=DIR with a capture.json in DIR")
+        given[scene] = Path(folder)
     mitsuba = args.renderer == "mitsuba"
     if args.threads:
         import torch
@@ -67,7 +79,9 @@ def main(argv=None):
             load_model(resolve_model_dir(args.model))
         except LumimvsError as e:
             sys.exit(f"quality.py: --model: {e}")
-    if args.scenes:
+    if given:
+        scenes = list(given)
+    elif args.scenes:
         scenes = args.scenes.split(",")
     elif mitsuba:  # the scenes whose materials it renders (lumimvs/capture/mitsuba_render.py)
         scenes = ["glossy-blob"] + [s for s in scene_names() if s.startswith("mitsuba-")]
@@ -89,7 +103,7 @@ def main(argv=None):
     for scene in scenes:
         cfg = DemoConfig(scene=scene, **base)
         root = args.out / tag / scene
-        cap = simulate_capture(cfg, root / "capture")
+        cap = given[scene] if scene in given else simulate_capture(cfg, root / "capture")
         results[scene] = run_scene(cfg, cap, root)
         if args.adapt and "features" in results[scene]:
             results[scene]["features+adapt"] = adapt_scene(cfg, cap, root / "features", args.adapt)
@@ -105,7 +119,8 @@ def main(argv=None):
                 continue
             cfg = DemoConfig(scene=scene, **{**base, "methods": ("features",)}, measurement_noise=sigma)
             root = args.out / tag / scene
-            robustness[sigma] = run_scene(cfg, root / "capture", root, suffix=f"-noise{sigma:g}")["features"]
+            cap = given.get(scene, root / "capture")
+            robustness[sigma] = run_scene(cfg, cap, root, suffix=f"-noise{sigma:g}")["features"]
         print(_noise_table(scene, robustness))
     taus = DemoConfig(**base).taus
     tau = 1.0 if 1.0 in taus else taus[0]
@@ -114,6 +129,8 @@ def main(argv=None):
     name = "quality-quick" if args.quick else "quality" if args.model == "default" else "quality-model"
     if mitsuba:
         name = name.replace("quality", "quality-mitsuba", 1)
+    elif given:  # someone else's photos: not the built-in table's record
+        name = name.replace("quality", "quality-captures", 1)
     (RESULTS / f"{name}.json").write_text(json.dumps({
         **line, "full": results, "robustness": {str(k): v for k, v in robustness.items()}, "config": base,
         "quick": args.quick, "seconds": time.perf_counter() - t0, "machine": machine(), "date": time.strftime("%Y-%m-%d"),
