@@ -8,7 +8,7 @@ is written, plus the mask, the light files, ``Calib_Results.mat`` and ``mesh_Gt.
 (``lumimvs.datasets.diligent_mv`` documents the layout; it reads these folders like real ones).
 
 Rendering: the scene's mesh, shading normals and GGX material field
-(``lumimvs.capture.scenes``, ``lumimvs.render.ggx``) under directional lights,
+(``lumimvs.capture.scenes``, the ``ggx`` entry of ``lumimvs.render.brdf``) under directional lights,
 ``radiance_c = E_c * f(w_i, w_o) * max(0, n . w_i)`` with ``w_o`` towards the camera centre; lights
 behind the surface give 0. **Cast shadows and interreflections are ignored** (the real data has
 them; the built-in scenes are mostly convex). One ray per pixel through its centre (no edge
@@ -44,7 +44,7 @@ from lumimvs.datasets.diligent_mv import (
 from lumimvs.errors import LumimvsError
 from lumimvs.io.files import OutputExistsError, atomic_path, write_text_atomic
 from lumimvs.io.images import write_png
-from lumimvs.render.ggx import ggx_brdf
+from lumimvs.render.brdf import get_brdf
 from lumimvs.rig.camera import Camera
 from lumimvs.rig.turntable import Turntable, rotation_z
 
@@ -131,7 +131,8 @@ def directional_radiance(normal, tangent, wo, rho_d, rho_s, alpha_x, alpha_y, li
     wi = np.einsum("pij,lj->pli", frame, light_dirs)                  # (P, L, 3) local
     wo_l = np.einsum("pij,pj->pi", frame, wo)[:, None, :]             # (P, 1, 3)
     wo_l = np.broadcast_to(wo_l, wi.shape)
-    spec = ggx_brdf(wi, wo_l, 0.0, rho_s[:, None], alpha_x[:, None], alpha_y[:, None])   # (P, L)
+    lobe = {"rho_d": 0.0, "rho_s": rho_s[:, None], "alpha_x": alpha_x[:, None], "alpha_y": alpha_y[:, None]}
+    spec = get_brdf("ggx").eval(wi, wo_l, lobe)                       # (P, L)
     cos_i = wi[..., 2]
     valid = (cos_i > 0) & (wo_l[..., 2] > 0)
     cos = np.where(valid, cos_i, 0.0)

@@ -3,7 +3,8 @@
 The paper's generator gives every point Schlick's approximation at ``F0 = 0.04`` (a dielectric).
 ``Fresnel`` gives each point its own: Schlick's with any ``F0``, or the exact unpolarised
 reflectance of a complex index of refraction ``eta + i k`` (a dielectric when ``k = 0``, a conductor
-otherwise). The formulas are ``lumimvs.render.ggx``'s; ``lumimvs.render.kernels`` fuses them. The
+otherwise). The formulas are ``lumimvs.render.ggx``'s; ``lumimvs.render.kernels`` fuses them, and the
+GGX entry of ``lumimvs.render.brdf`` passes them on. The
 sampler's conductor and exact-dielectric options draw them (``docs/results.md``, "Conductors and
 Fresnel in the generator").
 """
@@ -88,8 +89,3 @@ class Fresnel:
     @staticmethod
     def concat(parts: list[Fresnel]) -> Fresnel:
         return Fresnel(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("f0", "eta", "k")))
-
-    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """float32 ``f0 (P,)`` and ``ior (P, 2)`` = ``(eta, k)``, the fused kernel's inputs."""
-        f0 = np.ascontiguousarray(self.f0, np.float32)
-        return f0, np.ascontiguousarray(np.stack([self.eta, self.k], -1), np.float32)

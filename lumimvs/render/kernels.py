@@ -1,27 +1,32 @@
 """Fused float32 CPU kernels for lumitexels (numba), the fast path of the renderer.
 
 The inner loop over LEDs is branch-free and reads the LEDs as per-axis arrays (structure of
-arrays), so LLVM vectorises it; the loop over points runs in parallel threads. The algebra is that
-of ``lumimvs.render.ggx`` with the ``cos_i`` of the rendering equation cancelled against the
+arrays), so LLVM vectorises it; the loop over points runs in parallel threads. The kernel is one
+template (``make_lumitexel_kernel``) into which a BRDF (``lumimvs.render.brdf``) inlines its
+per-point setup and per-LED lobe; the Lambertian term ``rho_d / pi`` is the template's, so that
+the split diffuse / specular output holds for every BRDF.
+
+GGX's functions are here (``ggx_point``, ``ggx_lobe``, ``ggx_post``): the algebra of
+``lumimvs.render.ggx`` with the ``cos_i`` of the rendering equation cancelled against the
 ``1 / (4 cos_i cos_o)`` of the specular term:
 
     c = E Psi / r^2 * (rho_d / pi * cos_i + rho_s D F G1(w_i) G1(w_o) / (4 cos_o))
 
-F is Schlick's with a per-point F0 (0.04 without one, the paper's); a point with an exact Fresnel
-(a complex IOR, ``lumimvs.render.fresnel``) is rendered with F0 = 1 (Schlick's is then exactly 1)
-and its specular terms multiplied by the exact F in a second pass, so the first pass stays the one
+F is Schlick's with a per-point F0; a point with an exact Fresnel (a complex IOR,
+``lumimvs.render.fresnel``) is rendered with F0 = 1 (Schlick's is then exactly 1) and its
+specular terms multiplied by the exact F in a second pass, so the first pass stays the one
 vectorised loop per emission profile.
 """
 
 from __future__ import annotations
 
 import math
+import types
 
 import numba as nb
 import numpy as np
 
 import lumimvs.numba_setup  # noqa: F401  (the threading layer, before any kernel runs)
-from lumimvs.render.ggx import F0_DIELECTRIC
 
 PSI_COSINE, PSI_POWER, PSI_TABLE = 0, 1, 2
 _FASTMATH = {"contract", "arcp", "reassoc", "nsz"}  # no nnan/ninf/afn: inputs are guarded, and approximate functions buy nothing here
@@ -57,20 +62,41 @@ def _half(ui, vi, ci, uo, vo, co):
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
-def _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2, ay2, spec_scale, f0,
-         lx, ly, lz, lnx, lny, lnz, le):
-    """One point-LED pair: (E / r^2, emission cosine, cos_i, specular term f_s cos_i); Schlick's F0 ``f0``."""
-    one, zero = np.float32(1.0), np.float32(0.0)
+def _geometry(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, lx, ly, lz, lnx, lny, lnz, le):
+    """One point-LED pair: E / r^2, the emission cosine, the local light direction, cos_i, the half
+    vector and cos_d, all that a BRDF's lobe reads."""
+    zero = np.float32(0.0)
     wx, wy, wz, ui, vi, ci, r2 = _to_led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, lx, ly, lz)
     cos_emit = max(-(wx * lnx[l] + wy * lny[l] + wz * lnz[l]), zero)
-    cos_i = max(ci, zero)
     hu, hv, hc, cos_d = _half(ui, vi, ci, uo, vo, co)
+    return le[l] / r2, cos_emit, ui, vi, ci, max(ci, zero), hu, hv, hc, cos_d
+
+
+@nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
+def ggx_point(prm, p, uo, vo, co):
+    """GGX's per-point state from ``prm[p] = (rho_s, alpha_x, alpha_y, f0, eta, k)`` and the local
+    view direction; first the flag of the exact-Fresnel second pass (then F0 = 1, see above)."""
+    one, zero = np.float32(1.0), np.float32(0.0)
+    ax, ay, f0, eta = prm[p, 1], prm[p, 2], prm[p, 3], prm[p, 4]
+    g1o = np.float32(2.0) * co / (co + math.sqrt(co * co + ax * ax * uo * uo + ay * ay * vo * vo))
+    spec_scale = prm[p, 0] * g1o / (np.float32(4.0) * co) * np.float32(_INV_PI) / (ax * ay)
+    exact = eta > zero
+    if exact:
+        f0 = one
+    return one if exact else zero, one / (ax * ax), one / (ay * ay), ax * ax, ay * ay, spec_scale, f0, eta, prm[p, 5]
+
+
+@nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
+def ggx_lobe(st, ui, vi, ci, cos_i, hu, hv, hc, cos_d):
+    """GGX's specular term ``f_s cos_i`` of one LED (the kernel's ``sp``), Schlick's F0 ``st[5]``."""
+    one = np.float32(1.0)
+    iax2, iay2, ax2, ay2, spec_scale, f0 = st[1], st[2], st[3], st[4], st[5], st[6]
     q = hu * hu * iax2 + hv * hv * iay2 + hc * hc
     m = one - cos_d
     m2 = m * m
     fres = f0 + (one - f0) * (m2 * m2 * m)
     g1i = np.float32(2.0) * cos_i / (cos_i + math.sqrt(ci * ci + ax2 * ui * ui + ay2 * vi * vi))
-    return le[l] / r2, cos_emit, cos_i, spec_scale * fres * g1i / (q * q)
+    return spec_scale * fres * g1i / (q * q)
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
@@ -89,25 +115,22 @@ def fresnel_exact(c, eta, k):
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
-def _apply_exact(spe, eta, k, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, lx, ly, lz):
-    """Multiply the specular terms ``spe (L,)`` of a point rendered at F0 = 1 by its exact Fresnel."""
-    for l in range(spe.shape[0]):
-        _, _, _, ui, vi, ci, _ = _to_led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, lx, ly, lz)
-        spe[l] *= fresnel_exact(_half(ui, vi, ci, uo, vo, co)[3], eta, k)
+def ggx_post(st, cos_d):
+    """The second pass of a point with an exact Fresnel: the factor of its specular term."""
+    return fresnel_exact(cos_d, st[7], st[8])
 
 
-@nb.njit(parallel=True, fastmath=_FASTMATH, cache=True)
-def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, f0_, ior, cam, lx, ly, lz, lnx, lny, lnz, le, psi_mode,
-                     exponent, table, vis, vis_cell, split, out):
+def _lumitexel_template(pos, nrm, tan, rho_d, prm, cam, lx, ly, lz, lnx, lny, lnz, le, psi_mode, exponent, table,
+                        vis, vis_cell, split, out):
     """``out (P, C, L)`` = lumitexels of world-frame points; ``psi_mode`` one of ``PSI_*``;
-    ``f0_`` per-point Schlick F0s ``(P,)``, or ``(0,)`` for the paper's 0.04; ``ior`` ``(P, 2)``
-    complex IORs ``(eta, k)``, a point's exact Fresnel where ``eta > 0``, or ``(0, 2)`` for none;
-    ``vis`` a ``(P, L)`` visibility factor, or ``(0, 0)`` for none; with ``vis_cell`` (``(L,)``
-    int64, else ``(0,)``) ``vis`` is ``(P, n_cells)`` and LED ``l`` reads column ``vis_cell[l]``.
+    ``prm (P, n)`` the BRDF's per-point parameters (``Brdf.kernel_params``); ``vis`` a ``(P, L)``
+    visibility factor, or ``(0, 0)`` for none; with ``vis_cell`` (``(L,)`` int64, else ``(0,)``)
+    ``vis`` is ``(P, n_cells)`` and LED ``l`` reads column ``vis_cell[l]``.
 
     With ``split``, ``out (P, 2, L)`` receives the diffuse part per unit ``rho_d / pi`` and the
     specular part separately (``c = rho_d / pi * out[:, 0] + out[:, 1]``), so a caller that only
     needs patterns' dot products with RGB lumitexels does 2 instead of 3 products per LED.
+    ``brdf_point``, ``brdf_lobe`` and ``brdf_post`` are the BRDF's (``make_lumitexel_kernel``).
     """
     n_pts, n_ch, n_led = out.shape
     one, zero = np.float32(1.0), np.float32(0.0)
@@ -116,7 +139,6 @@ def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, f0_, ior, cam, lx, l
         nx, ny, nz = nrm[p, 0], nrm[p, 1], nrm[p, 2]
         tx, ty, tz = tan[p, 0], tan[p, 1], tan[p, 2]
         bx, by, bz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
-        ax, ay = ax_[p], ay_[p]
         ox, oy, oz = cam[0] - px, cam[1] - py, cam[2] - pz
         inv = one / math.sqrt(ox * ox + oy * oy + oz * oz)
         ox, oy, oz = ox * inv, oy * inv, oz * inv
@@ -125,40 +147,36 @@ def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, f0_, ior, cam, lx, l
         if co <= zero:
             out[p, :, :] = zero
             continue
-        g1o = np.float32(2.0) * co / (co + math.sqrt(co * co + ax * ax * uo * uo + ay * ay * vo * vo))
-        spec_scale = rho_s[p] * g1o / (np.float32(4.0) * co) * np.float32(_INV_PI) / (ax * ay)
-        iax2, iay2, ax2, ay2 = one / (ax * ax), one / (ay * ay), ax * ax, ay * ay
-        f0 = np.float32(F0_DIELECTRIC) if f0_.shape[0] == 0 else f0_[p]
-        exact = ior.shape[0] != 0 and ior[p, 0] > zero
-        if exact:
-            f0 = one
+        st = brdf_point(prm, p, uo, vo, co)  # noqa: F821  (bound by make_lumitexel_kernel)
         # per LED: diffuse weight E Psi cos_i / r^2 and specular E Psi f_s cos_i / r^2
         dif = np.empty(n_led, dtype=np.float32)
         spe = np.empty(n_led, dtype=np.float32)
         # one loop per profile: a profile branch inside the loop would stop LLVM vectorising it
         if psi_mode == PSI_COSINE:
             for l in range(n_led):
-                g, ce, cos_i, sp = _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2,
-                                        ay2, spec_scale, f0, lx, ly, lz, lnx, lny, lnz, le)
+                g, ce, ui, vi, ci, cos_i, hu, hv, hc, cos_d = _geometry(
+                    l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, lx, ly, lz, lnx, lny, lnz, le)
                 g *= ce
                 dif[l] = g * cos_i
-                spe[l] = g * sp
+                spe[l] = g * brdf_lobe(st, ui, vi, ci, cos_i, hu, hv, hc, cos_d)  # noqa: F821
         elif psi_mode == PSI_POWER:
             for l in range(n_led):
-                g, ce, cos_i, sp = _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2,
-                                        ay2, spec_scale, f0, lx, ly, lz, lnx, lny, lnz, le)
+                g, ce, ui, vi, ci, cos_i, hu, hv, hc, cos_d = _geometry(
+                    l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, lx, ly, lz, lnx, lny, lnz, le)
                 g *= math.exp(exponent * math.log(max(ce, np.float32(1e-30))))
                 dif[l] = g * cos_i
-                spe[l] = g * sp
+                spe[l] = g * brdf_lobe(st, ui, vi, ci, cos_i, hu, hv, hc, cos_d)  # noqa: F821
         else:
             for l in range(n_led):
-                g, ce, cos_i, sp = _led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, iax2, iay2, ax2,
-                                        ay2, spec_scale, f0, lx, ly, lz, lnx, lny, lnz, le)
+                g, ce, ui, vi, ci, cos_i, hu, hv, hc, cos_d = _geometry(
+                    l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, lx, ly, lz, lnx, lny, lnz, le)
                 g *= _table(ce, table)
                 dif[l] = g * cos_i
-                spe[l] = g * sp
-        if exact:
-            _apply_exact(spe, ior[p, 0], ior[p, 1], px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, lx, ly, lz)
+                spe[l] = g * brdf_lobe(st, ui, vi, ci, cos_i, hu, hv, hc, cos_d)  # noqa: F821
+        if st[0] > zero:
+            for l in range(n_led):
+                _, _, _, ui, vi, ci, _ = _to_led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, lx, ly, lz)
+                spe[l] *= brdf_post(st, _half(ui, vi, ci, uo, vo, co)[3])  # noqa: F821
         if split:
             for l in range(n_led):
                 w = one if vis.shape[0] == 0 else vis[p, l if vis_cell.shape[0] == 0 else vis_cell[l]]
@@ -174,6 +192,28 @@ def lumitexel_kernel(pos, nrm, tan, rho_d, rho_s, ax_, ay_, f0_, ior, cam, lx, l
                 for l in range(n_led):
                     out[p, c, l] = (kd * dif[l] + spe[l]) * vis[p, l if vis_cell.shape[0] == 0 else vis_cell[l]]
 
+
+def make_lumitexel_kernel(point, lobe, post, name: str, cache: bool = False):
+    """The fused lumitexel kernel of a BRDF's numba device functions (``inline="always"``):
+
+    * ``point(prm, p, uo, vo, co) -> (post, state)``: per point, from its parameters ``prm[p]`` and
+      the local view direction; ``post`` asks for the second pass;
+    * ``lobe(state, ui, vi, ci, cos_i, hu, hv, hc, cos_d) -> f_s cos_i``: its non-Lambertian term
+      per LED (local light direction, ``cos_i = max(ci, 0)``, half vector, ``cos_d = w_i . h``);
+    * ``post(state, cos_d)``: a factor of that term, applied in a second loop where ``post``.
+
+    The kernel is the one template compiled with these functions as its globals. Only the kernels
+    whose functions live in this file may be ``cache``d: numba's cache is invalidated by this file's
+    changes alone.
+    """
+    glb = dict(_lumitexel_template.__globals__, brdf_point=point, brdf_lobe=lobe, brdf_post=post)
+    fn = types.FunctionType(_lumitexel_template.__code__, glb, f"lumitexel_kernel_{name}")
+    fn.__qualname__, fn.__doc__ = fn.__name__, _lumitexel_template.__doc__
+    return nb.njit(parallel=True, fastmath=_FASTMATH, cache=cache)(fn)
+
+
+#: GGX's kernel, the one training and simulation run (compiled once, cached on disk).
+lumitexel_kernel = make_lumitexel_kernel(ggx_point, ggx_lobe, ggx_post, "ggx", cache=True)
 
 
 @nb.njit(fastmath=_FASTMATH, cache=True)

@@ -1,9 +1,9 @@
 """Lumitexels (Eq. 1-3): the response of surface points to every LED of a rig, one LED at a time.
 
-Three implementations of one formula:
+Three implementations of one formula, each for any registered BRDF (``brdf.py``; default GGX):
 
 * ``render_lumitexels_reference`` (``reference.py``): float64, a loop over points; the definition.
-* ``backend="numba"``: the fused float32 CPU kernel (``kernels.py``), for training and simulation.
+* ``backend="numba"``: the BRDF's fused float32 CPU kernel (``kernels.py``), for training and simulation.
 * ``backend="torch"``: the same formula as eager PyTorch on whatever device the caller picks
   (CUDA on a GPU machine), chunked over points to bound memory.
 
@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from lumimvs.render.brdf import DEFAULT_BRDF, get_brdf
 from lumimvs.render.fresnel import Fresnel
-from lumimvs.render.kernels import PSI_COSINE, PSI_POWER, PSI_TABLE, lumitexel_kernel
+from lumimvs.render.kernels import PSI_COSINE, PSI_POWER, PSI_TABLE
 from lumimvs.render.points import SurfacePoints
 from lumimvs.render.reference import render_lumitexels_reference
 from lumimvs.rig.rig import Rig
@@ -63,7 +64,8 @@ rig_cache = _RigCache()
 
 
 def render_lumitexels(points: SurfacePoints, rig: Rig, theta, *, backend: str = "numba",
-                      visibility=None, out: np.ndarray | None = None, fresnel: Fresnel | None = None):
+                      visibility=None, out: np.ndarray | None = None, fresnel: Fresnel | None = None,
+                      brdf: str = DEFAULT_BRDF):
     """Lumitexels of object-frame ``points`` at turntable angle(s) ``theta`` (scalar or ``(P,)``).
 
     Args:
@@ -72,24 +74,26 @@ def render_lumitexels(points: SurfacePoints, rig: Rig, theta, *, backend: str = 
         visibility: optional ``(P, L)`` factor (0 = LED hidden from the point).
         out: optional preallocated ``(P, C, L)`` float32 output (numba backend).
         fresnel: per-point Fresnel (``None``: Schlick at F0 = 0.04 everywhere).
+        brdf: the registered BRDF of the points' materials (``lumimvs.render.brdf``).
 
     Returns:
         float32 (float64 for the reference) ``(P, L)`` if ``rho_d`` is ``(P,)``, else ``(P, C, L)``.
     """
     grey = np.asarray(points.rho_d).ndim == 1
     if backend == "reference":
-        res = render_lumitexels_reference(points, rig, theta, visibility, fresnel=fresnel)
+        res = render_lumitexels_reference(points, rig, theta, visibility, fresnel=fresnel, brdf=brdf)
     elif backend == "torch":
-        res = render_lumitexels_torch(points, rig, theta, visibility=visibility, fresnel=fresnel).numpy()
+        res = render_lumitexels_torch(points, rig, theta, visibility=visibility, fresnel=fresnel, brdf=brdf).numpy()
     elif backend == "numba":
-        res = _render_numba(points, rig, theta, visibility, out, fresnel=fresnel)
+        res = _render_numba(points, rig, theta, visibility, out, fresnel=fresnel, brdf=brdf)
     else:
         raise ValueError(f"unknown backend {backend!r}; use numba, torch or reference")
     return res[:, 0] if grey else res
 
 
 def render_diffuse_specular(points: SurfacePoints, rig: Rig, theta, visibility=None, visibility_cells=None,
-                            out: np.ndarray | None = None, fresnel: Fresnel | None = None) -> np.ndarray:
+                            out: np.ndarray | None = None, fresnel: Fresnel | None = None,
+                            brdf: str = DEFAULT_BRDF) -> np.ndarray:
     """``(P, 2, L)`` float32: per LED the diffuse response per unit ``rho_d / pi`` and the specular
     response, so that the lumitexel of channel c is ``rho_d[:, c] / pi * out[:, 0] + out[:, 1]``.
 
@@ -99,19 +103,11 @@ def render_diffuse_specular(points: SurfacePoints, rig: Rig, theta, visibility=N
     float32 ``(P, 2, L)`` array to write into (a caller rendering chunk after chunk reuses one).
     """
     return _render_numba(points, rig, theta, visibility, out, split=True, visibility_cells=visibility_cells,
-                         fresnel=fresnel)
+                         fresnel=fresnel, brdf=brdf)
 
 
-def _fresnel_arrays(fresnel: Fresnel | None, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The kernel's ``f0 (P,)`` and ``ior (P, 2)``; empty for the paper's Schlick at 0.04."""
-    if fresnel is None:
-        return np.zeros(0, np.float32), np.zeros((0, 2), np.float32)
-    if len(fresnel) != n:
-        raise ValueError(f"fresnel has {len(fresnel)} points, the points {n}")
-    return fresnel.kernel_arrays()
-
-
-def _render_numba(points, rig, theta, visibility, out, split=False, visibility_cells=None, fresnel=None):
+def _render_numba(points, rig, theta, visibility, out, split=False, visibility_cells=None, fresnel=None,
+                  brdf=DEFAULT_BRDF):
     soa, mode, exponent, table = rig_cache.get(rig)
     world = points.rotated(theta)
     rho_d = _f32(points.rho_d_channels)
@@ -132,17 +128,17 @@ def _render_numba(points, rig, theta, visibility, out, split=False, visibility_c
         n_vis = rig.n_leds if visibility_cells is None else int(cells.max()) + 1
         if vis.shape[0] != len(points) or vis.shape[1] < n_vis or (visibility_cells is None and vis.shape[1] != n_vis):
             raise ValueError(f"visibility must have shape {(len(points), n_vis)}, got {vis.shape}")
-    f0, ior = _fresnel_arrays(fresnel, len(points))
+    model = get_brdf(brdf)
+    prm = model.kernel_params(points, fresnel)
     if len(points):
-        lumitexel_kernel(
-            _f32(world.position), _f32(world.normal), _f32(world.tangent), rho_d, _f32(points.rho_s),
-            _f32(points.alpha_x), _f32(points.alpha_y), f0, ior, _f32(rig.camera.center),
+        model.kernel()(
+            _f32(world.position), _f32(world.normal), _f32(world.tangent), rho_d, prm, _f32(rig.camera.center),
             soa["px"], soa["py"], soa["pz"], soa["nx"], soa["ny"], soa["nz"], soa["e"], mode, exponent, table, vis, cells, split, out)
     return out
 
 
 def render_lumitexels_torch(points: SurfacePoints, rig: Rig, theta, *, device=None, visibility=None,
-                            chunk_evals: int = 2**24, fresnel: Fresnel | None = None):
+                            chunk_evals: int = 2**24, fresnel: Fresnel | None = None, brdf: str = DEFAULT_BRDF):
     """Eager-PyTorch float32 lumitexels ``(P, C, L)`` on ``device`` (default: CPU).
 
     The straightforward tensor version of the formula (no fusion): the CUDA path, and the eager
@@ -151,8 +147,8 @@ def render_lumitexels_torch(points: SurfacePoints, rig: Rig, theta, *, device=No
     """
     import torch
 
-    from lumimvs.render.ggx import ggx_brdf
-
+    model = get_brdf(brdf)
+    params = model.point_params(points, fresnel)
     dev = torch.device(device) if device is not None else torch.device("cpu")
     t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)  # noqa: E731
     world = points.rotated(theta)
@@ -183,11 +179,9 @@ def render_lumitexels_torch(points: SurfacePoints, rig: Rig, theta, *, device=No
         wo_local = torch.einsum("pkj,pj->pk", frame, wo)[:, None, :].expand_as(wi_local)
         cos_i = wi_local[..., 2].clamp(min=0)
         geo = led_e * emission * cos_i / r2                              # (p, L)
-        fres = {} if fresnel is None else {f: t(getattr(fresnel, f)[sl])[:, None] for f in ("f0", "eta", "k")}
+        own = {name: t(v[sl])[:, None] for name, v in params.items()}
         for c in range(C):
-            f = ggx_brdf(wi_local, wo_local, rho_d[sl, c, None], t(points.rho_s[sl])[:, None],
-                         t(points.alpha_x[sl])[:, None], t(points.alpha_y[sl])[:, None], **fres)
-            out[sl, c] = geo * f
+            out[sl, c] = geo * model.eval(wi_local, wo_local, {"rho_d": rho_d[sl, c, None], **own})
     if visibility is not None:
         out *= torch.as_tensor(np.asarray(visibility), dtype=torch.float32, device=dev)[:, None, :]
     return out

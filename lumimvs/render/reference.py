@@ -9,17 +9,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from lumimvs.render.ggx import ggx_brdf
+from lumimvs.render.brdf import DEFAULT_BRDF, get_brdf
 from lumimvs.render.points import SurfacePoints
 from lumimvs.rig.rig import Rig
 
 
-def render_lumitexels_reference(points: SurfacePoints, rig: Rig, theta, visibility=None, fresnel=None) -> np.ndarray:
+def render_lumitexels_reference(points: SurfacePoints, rig: Rig, theta, visibility=None, fresnel=None,
+                                brdf: str = DEFAULT_BRDF) -> np.ndarray:
     """Lumitexels ``(P, C, L)`` float64 of object-frame ``points`` at turntable angle(s) ``theta``.
 
     ``theta`` is a scalar or ``(P,)``; ``visibility`` an optional ``(P, L)`` factor in [0, 1];
-    ``fresnel`` an optional per-point ``lumimvs.render.fresnel.Fresnel`` (default Schlick at 0.04).
+    ``fresnel`` an optional per-point ``lumimvs.render.fresnel.Fresnel`` (default Schlick at 0.04);
+    ``brdf`` a registered name (``lumimvs.render.brdf``).
     """
+    model = get_brdf(brdf)
+    params = model.point_params(points, fresnel)
     world = points.rotated(theta)
     camera_center = rig.camera.center
     led_pos, led_nrm, led_e = rig.leds.positions, rig.leds.normals, rig.leds.intensities
@@ -38,11 +42,10 @@ def render_lumitexels_reference(points: SurfacePoints, rig: Rig, theta, visibili
         emission = rig.leds.profile(np.maximum(0.0, -np.sum(wi * led_nrm, axis=1)))
         wi_local, wo_local = wi @ frame.T, np.broadcast_to(frame @ wo, wi.shape)
         cos_i = np.maximum(0.0, wi_local[:, 2])
-        fres = {} if fresnel is None else {"f0": fresnel.f0[p], "eta": fresnel.eta[p], "k": fresnel.k[p]}
+        own = {name: v[p] for name, v in params.items()}
         for c in range(rho_d.shape[1]):
             with np.errstate(divide="ignore", invalid="ignore"):
-                f = ggx_brdf(wi_local, wo_local, rho_d[p, c], points.rho_s[p], points.alpha_x[p], points.alpha_y[p],
-                             **fres)
+                f = model.eval(wi_local, wo_local, {"rho_d": rho_d[p, c], **own})
             out[p, c] = led_e * emission * f * cos_i / r2
         if visibility is not None:
             out[p] *= visibility[p]

@@ -37,7 +37,8 @@ from typing import Literal
 
 import numpy as np
 
-from lumimvs.render.fresnel import Fresnel, metal_channels, normal_reflectance
+from lumimvs.render.brdf import DEFAULT_BRDF, get_brdf
+from lumimvs.render.fresnel import Fresnel
 from lumimvs.render.kernels import hide_cap_kernel
 from lumimvs.render.lumitexel import render_lumitexels, rig_cache
 from lumimvs.render.points import SurfacePoints
@@ -185,19 +186,21 @@ def _orthonormal_tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t1, t2
 
 
-def sample_points(rng: np.random.Generator, k: int, rig: Rig, cfg: SamplingConfig = SamplingConfig()) -> SurfacePoints:
-    """``k`` random object-frame surface points with random GGX materials (Schlick at F0 = 0.04;
-    ``sample_points_with_fresnel`` for the Fresnel options)."""
-    pts, fresnel = sample_points_with_fresnel(rng, k, rig, cfg)
+def sample_points(rng: np.random.Generator, k: int, rig: Rig, cfg: SamplingConfig = SamplingConfig(),
+                  brdf: str = DEFAULT_BRDF) -> SurfacePoints:
+    """``k`` random object-frame surface points with random materials of ``brdf`` (without a
+    Fresnel; ``sample_points_with_fresnel`` for GGX's Fresnel options)."""
+    pts, fresnel = sample_points_with_fresnel(rng, k, rig, cfg, brdf)
     if fresnel is not None:
         raise ValueError("the sampling has Fresnel options: use sample_points_with_fresnel")
     return pts
 
 
-def sample_points_with_fresnel(rng: np.random.Generator, k: int, rig: Rig, cfg: SamplingConfig = SamplingConfig()
-                               ) -> tuple[SurfacePoints, Fresnel | None]:
+def sample_points_with_fresnel(rng: np.random.Generator, k: int, rig: Rig, cfg: SamplingConfig = SamplingConfig(),
+                               brdf: str = DEFAULT_BRDF) -> tuple[SurfacePoints, Fresnel | None]:
     """``k`` random points as ``sample_points`` draws them, and their ``Fresnel`` (``None`` without
-    ``conductor_share`` or ``exact_dielectric_share``: Schlick at 0.04)."""
+    ``conductor_share`` or ``exact_dielectric_share``: Schlick at 0.04). The materials are the
+    BRDF's ``sample_material``, drawn after the positions and frames."""
     lo, hi = (np.asarray(cfg.working_volume) if cfg.working_volume is not None else rig.working_volume)
     pos = rng.uniform(lo, hi, size=(k, 3))
     n = rng.normal(size=(k, 3))
@@ -205,50 +208,8 @@ def sample_points_with_fresnel(rng: np.random.Generator, k: int, rig: Rig, cfg: 
     t1, t2 = _orthonormal_tangents(n)
     phi = rng.uniform(0.0, np.pi, size=k)
     tangent = np.cos(phi)[:, None] * t1 + np.sin(phi)[:, None] * t2
-    log_lo, log_hi = np.log(cfg.alpha_range[0]), np.log(cfg.alpha_range[1])
-    alpha = np.exp(rng.uniform(log_lo, log_hi, size=(k, 2)))
-    while True:
-        bad = np.all(alpha > cfg.alpha_reject_above, axis=1)
-        if not bad.any():
-            break
-        alpha[bad] = np.exp(rng.uniform(log_lo, log_hi, size=(int(bad.sum()), 2)))
-    rho_d, rho_s = rng.uniform(*cfg.rho_d_range, size=k), rng.uniform(*cfg.rho_s_range, size=k)
-    if cfg.metal_share > 0:  # drawn only then, so that the paper's generator keeps its random stream
-        m = np.flatnonzero(rng.random(k) < cfg.metal_share)
-        rho_d[m] = rng.uniform(*cfg.metal_rho_d_range, size=len(m))
-        rho_s[m] = rng.uniform(*cfg.metal_rho_s_range, size=len(m))
-        for col, (lo_a, hi_a) in enumerate((cfg.metal_alpha_x_range, cfg.metal_alpha_y_range)):
-            alpha[m, col] = np.exp(rng.uniform(np.log(lo_a), np.log(hi_a), size=len(m)))
-    fresnel = None
-    if cfg.conductor_share > 0 or cfg.exact_dielectric_share > 0:  # likewise
-        fresnel = _draw_fresnel(rng, cfg, rho_d, rho_s, alpha)
-    pts = SurfacePoints(position=pos, normal=n, tangent=tangent, rho_d=rho_d, rho_s=rho_s,
-                        alpha_x=alpha[:, 0], alpha_y=alpha[:, 1])
-    return pts, fresnel
-
-
-def _draw_fresnel(rng: np.random.Generator, cfg: SamplingConfig, rho_d, rho_s, alpha) -> Fresnel:
-    """The Fresnel options of ``cfg``: redraw a share of the materials ``rho_d, rho_s (k,)``,
-    ``alpha (k, 2)`` as conductors (in place), give a share of the others an exact dielectric."""
-    if cfg.conductor_fresnel not in ("exact", "schlick"):
-        raise ValueError(f"conductor_fresnel must be 'exact' or 'schlick', got {cfg.conductor_fresnel!r}")
-    k = len(rho_d)
-    fresnel = Fresnel.default(k)
-    metal = rng.random(k) < cfg.conductor_share
-    c = np.flatnonzero(metal)
-    eta, kap = metal_channels()[rng.integers(len(metal_channels()), size=len(c))].T
-    if cfg.conductor_fresnel == "exact":
-        fresnel.eta[c], fresnel.k[c] = eta, kap
-    else:
-        fresnel.f0[c] = normal_reflectance(eta, kap)
-    rho_d[c] = rng.uniform(*cfg.conductor_rho_d_range, size=len(c))
-    rho_s[c] = rng.uniform(*cfg.conductor_rho_s_range, size=len(c))
-    if cfg.conductor_alpha_range is not None:
-        lo_a, hi_a = np.log(cfg.conductor_alpha_range)
-        alpha[c] = np.exp(rng.uniform(lo_a, hi_a, size=(len(c), 2)))
-    d = np.flatnonzero(~metal & (rng.random(k) < cfg.exact_dielectric_share))
-    fresnel.eta[d] = rng.uniform(*cfg.dielectric_ior_range, size=len(d))
-    return fresnel
+    material, fresnel = get_brdf(brdf).sample_material(rng, k, cfg)
+    return SurfacePoints(position=pos, normal=n, tangent=tangent, **material), fresnel
 
 
 def led_directions_object_frame(points: SurfacePoints, theta: np.ndarray, rig: Rig) -> np.ndarray:
@@ -321,8 +282,8 @@ def facing_camera(points: SurfacePoints, theta: np.ndarray, camera_center: np.nd
 
 
 def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: SamplingConfig = SamplingConfig(),
-                          out: np.ndarray | None = None) -> TrainingBatch:
-    """Draw ``k`` points and two visible turntable angles each, and render both lumitexels.
+                          out: np.ndarray | None = None, brdf: str = DEFAULT_BRDF) -> TrainingBatch:
+    """Draw ``k`` points of ``brdf`` materials and two visible turntable angles each, and render both lumitexels.
 
     ``out`` may be a preallocated ``(2k, 1, L)`` float32 buffer for the renderer.
     """
@@ -334,7 +295,7 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
     if cfg.cluster_size > 1:
         need = -(-k // cfg.cluster_size)  # the anchors
     while need > 0:
-        pts, fres = sample_points_with_fresnel(rng, need, rig, cfg)
+        pts, fres = sample_points_with_fresnel(rng, need, rig, cfg, brdf)
         cand = rng.uniform(0.0, 2 * np.pi, size=(need, cfg.angle_candidates))
         vis = facing_camera(pts, cand, cam)
         # random order of the candidates, visible ones first: the first two are a random visible pair
@@ -363,7 +324,7 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
         fresnel = None if fresnel is None else fresnel.take(anchor)
     both = _concat([points, points])
     lum = render_lumitexels(both, rig, np.concatenate([theta[:, 0], theta[:, 1]]), out=out,
-                            fresnel=None if fresnel is None else Fresnel.concat([fresnel, fresnel]))
+                            fresnel=None if fresnel is None else Fresnel.concat([fresnel, fresnel]), brdf=brdf)
     if lum.ndim == 3:
         lum = lum[:, 0]
     lum = np.stack([lum[:k], lum[k:]], axis=1)

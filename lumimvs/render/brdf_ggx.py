@@ -1,0 +1,104 @@
+"""The paper's BRDF, anisotropic GGX with a per-point Fresnel, as the registry's ``"ggx"``.
+
+Its formula is ``lumimvs.render.ggx.ggx_brdf``, its kernel functions ``ggx_point``, ``ggx_lobe``
+and ``ggx_post`` of ``lumimvs.render.kernels`` (kept there so that numba's disk cache of the
+kernel follows their edits), its Fresnel ``lumimvs.render.fresnel.Fresnel``, and its sampler the
+generator of DESIGN.md ("Samples") with the material options of ``SamplingConfig``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lumimvs.render import kernels
+from lumimvs.render.brdf import Brdf, register_brdf
+from lumimvs.render.fresnel import Fresnel, metal_channels, normal_reflectance
+from lumimvs.render.ggx import F0_DIELECTRIC, ggx_brdf
+
+FRESNEL_PARAMS = ("f0", "eta", "k")
+"""The ``Fresnel`` fields, passed to ``eval`` only for points that have one."""
+
+
+@register_brdf
+class Ggx(Brdf):
+    """Anisotropic GGX plus Lambert: ``rho_s``, roughness ``alpha_x`` along the tangent and
+    ``alpha_y`` along the bitangent, and optionally a ``Fresnel`` (default Schlick at 0.04)."""
+
+    name = "ggx"
+    params = ("rho_s", "alpha_x", "alpha_y")
+    numba_point, numba_lobe, numba_post = kernels.ggx_point, kernels.ggx_lobe, kernels.ggx_post
+
+    def eval(self, wi, wo, params):
+        fres = {f: params[f] for f in FRESNEL_PARAMS if f in params}
+        return ggx_brdf(wi, wo, params["rho_d"], params["rho_s"], params["alpha_x"], params["alpha_y"], **fres)
+
+    def point_params(self, points, fresnel=None):
+        out = {p: np.asarray(getattr(points, p)) for p in self.params}
+        if fresnel is not None:
+            if len(fresnel) != len(points):
+                raise ValueError(f"fresnel has {len(fresnel)} points, the points {len(points)}")
+            out.update((f, getattr(fresnel, f)) for f in FRESNEL_PARAMS)
+        return out
+
+    def kernel_params(self, points, fresnel=None):
+        """``(P, 6)``: ``rho_s, alpha_x, alpha_y, f0, eta, k`` (``eta > 0``: the exact Fresnel)."""
+        out = np.zeros((len(points), 6), np.float32)
+        out[:, :3] = super().kernel_params(points)
+        if fresnel is None:
+            out[:, 3] = F0_DIELECTRIC
+        else:
+            for i, col in enumerate(self.point_params(points, fresnel)[f] for f in FRESNEL_PARAMS):
+                out[:, 3 + i] = col
+        return out
+
+    def kernel(self):
+        return kernels.lumitexel_kernel  # the module's instance: compiled from the same functions, cached on disk
+
+    def sample_material(self, rng, k, cfg):
+        """The generator's materials: ``alpha_x, alpha_y`` log-uniform in ``cfg.alpha_range`` (pairs
+        with both above ``alpha_reject_above`` redrawn), ``rho_d``, ``rho_s`` uniform, then the
+        brushed metals and the Fresnel options (each drawn only when on, so that the paper's
+        generator keeps its random stream)."""
+        log_lo, log_hi = np.log(cfg.alpha_range[0]), np.log(cfg.alpha_range[1])
+        alpha = np.exp(rng.uniform(log_lo, log_hi, size=(k, 2)))
+        while True:
+            bad = np.all(alpha > cfg.alpha_reject_above, axis=1)
+            if not bad.any():
+                break
+            alpha[bad] = np.exp(rng.uniform(log_lo, log_hi, size=(int(bad.sum()), 2)))
+        rho_d, rho_s = rng.uniform(*cfg.rho_d_range, size=k), rng.uniform(*cfg.rho_s_range, size=k)
+        if cfg.metal_share > 0:
+            m = np.flatnonzero(rng.random(k) < cfg.metal_share)
+            rho_d[m] = rng.uniform(*cfg.metal_rho_d_range, size=len(m))
+            rho_s[m] = rng.uniform(*cfg.metal_rho_s_range, size=len(m))
+            for col, (lo_a, hi_a) in enumerate((cfg.metal_alpha_x_range, cfg.metal_alpha_y_range)):
+                alpha[m, col] = np.exp(rng.uniform(np.log(lo_a), np.log(hi_a), size=len(m)))
+        fresnel = None
+        if cfg.conductor_share > 0 or cfg.exact_dielectric_share > 0:
+            fresnel = draw_fresnel(rng, cfg, rho_d, rho_s, alpha)
+        return {"rho_d": rho_d, "rho_s": rho_s, "alpha_x": alpha[:, 0], "alpha_y": alpha[:, 1]}, fresnel
+
+
+def draw_fresnel(rng: np.random.Generator, cfg, rho_d, rho_s, alpha) -> Fresnel:
+    """The Fresnel options of ``cfg`` (a ``SamplingConfig``): redraw a share of the materials
+    ``rho_d, rho_s (k,)``, ``alpha (k, 2)`` as conductors (in place), give a share of the others an
+    exact dielectric."""
+    if cfg.conductor_fresnel not in ("exact", "schlick"):
+        raise ValueError(f"conductor_fresnel must be 'exact' or 'schlick', got {cfg.conductor_fresnel!r}")
+    k = len(rho_d)
+    fresnel = Fresnel.default(k)
+    metal = rng.random(k) < cfg.conductor_share
+    c = np.flatnonzero(metal)
+    eta, kap = metal_channels()[rng.integers(len(metal_channels()), size=len(c))].T
+    if cfg.conductor_fresnel == "exact":
+        fresnel.eta[c], fresnel.k[c] = eta, kap
+    else:
+        fresnel.f0[c] = normal_reflectance(eta, kap)
+    rho_d[c] = rng.uniform(*cfg.conductor_rho_d_range, size=len(c))
+    rho_s[c] = rng.uniform(*cfg.conductor_rho_s_range, size=len(c))
+    if cfg.conductor_alpha_range is not None:
+        lo_a, hi_a = np.log(cfg.conductor_alpha_range)
+        alpha[c] = np.exp(rng.uniform(lo_a, hi_a, size=(len(c), 2)))
+    d = np.flatnonzero(~metal & (rng.random(k) < cfg.exact_dielectric_share))
+    fresnel.eta[d] = rng.uniform(*cfg.dielectric_ior_range, size=len(d))
+    return fresnel
