@@ -76,37 +76,19 @@ class Brdf:
         raise NotImplementedError
 
 
-_REGISTRY: dict[str, Brdf] = {}
-_loaded = False
-
-
-def register_brdf(cls: type[Brdf]) -> type[Brdf]:
-    """Class decorator: make ``cls`` available under ``cls.name`` (one instance is kept)."""
-    name = getattr(cls, "name", None)
-    if not isinstance(name, str) or not name:
-        raise TypeError(f"{cls.__name__}: a BRDF needs a non-empty string 'name'")
-    old = _REGISTRY.get(name)
-    if old is not None and type(old).__qualname__ != cls.__qualname__:
-        raise ValueError(f"BRDF {name!r} is already registered by {type(old).__module__}")
-    _REGISTRY[name] = cls()
-    return cls
-
-
-def unregister_brdf(name: str) -> None:
-    """Remove a registered BRDF (tests that register their own)."""
-    _REGISTRY.pop(name, None)
-
-
 class _Brdfs(Mapping):
-    """The registry as a read-only mapping, built-ins loaded on first use."""
+    """The registry as a read-only mapping of names to instances, built-ins imported on first use."""
+
+    def __init__(self):
+        self.entries: dict[str, Brdf] = {}
+        self.loaded = False
 
     def _all(self) -> dict[str, Brdf]:
-        global _loaded
-        if not _loaded:
-            _loaded = True
+        if not self.loaded:
+            self.loaded = True
             for module in BUILTIN:
                 importlib.import_module(module)
-        return _REGISTRY
+        return self.entries
 
     def __getitem__(self, name: str) -> Brdf:
         return self._all()[name]
@@ -118,8 +100,26 @@ class _Brdfs(Mapping):
         return len(self._all())
 
 
-BRDFS: Mapping[str, Brdf] = _Brdfs()
+BRDFS = _Brdfs()
 """The registered BRDFs by name (``tuple(BRDFS)``: the names)."""
+
+
+def register_brdf(cls: type[Brdf]) -> type[Brdf]:
+    """Class decorator: make ``cls`` available under ``cls.name`` (one instance is kept); another
+    class under a taken name is refused, the same one (its module imported again) replaces itself."""
+    name = getattr(cls, "name", None)
+    if not (isinstance(name, str) and name):
+        raise TypeError(f"{cls.__name__}: a BRDF needs a non-empty string 'name'")
+    held = BRDFS.entries.get(name)
+    if held is not None and type(held).__qualname__ != cls.__qualname__:
+        raise ValueError(f"BRDF {name!r} is already registered by {type(held).__module__}")
+    BRDFS.entries[name] = cls()
+    return cls
+
+
+def unregister_brdf(name: str) -> None:
+    """Remove a registered BRDF (tests that register their own)."""
+    BRDFS.entries.pop(name, None)
 
 
 def get_brdf(brdf: str | Brdf = DEFAULT_BRDF) -> Brdf:
