@@ -75,7 +75,7 @@ def _geometry(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, lx,
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
 def ggx_point(prm, p, uo, vo, co):
     """GGX's per-point state from ``prm[p] = (rho_s, alpha_x, alpha_y, f0, eta, k)`` and the local
-    view direction; first the flag of the exact-Fresnel second pass (then F0 = 1, see above)."""
+    view direction; first 1 for the exact-Fresnel second pass (then F0 = 1, see above), else 0."""
     one, zero = np.float32(1.0), np.float32(0.0)
     ax, ay, f0, eta = prm[p, 1], prm[p, 2], prm[p, 3], prm[p, 4]
     g1o = np.float32(2.0) * co / (co + math.sqrt(co * co + ax * ax * uo * uo + ay * ay * vo * vo))
@@ -88,7 +88,7 @@ def ggx_point(prm, p, uo, vo, co):
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
 def ggx_lobe(st, ui, vi, ci, cos_i, hu, hv, hc, cos_d):
-    """GGX's specular term ``f_s cos_i`` of one LED (the kernel's ``sp``), Schlick's F0 ``st[5]``."""
+    """GGX's specular term ``f_s cos_i`` of one LED, Schlick's F0 ``st[6]``."""
     one = np.float32(1.0)
     iax2, iay2, ax2, ay2, spec_scale, f0 = st[1], st[2], st[3], st[4], st[5], st[6]
     q = hu * hu * iax2 + hv * hv * iay2 + hc * hc
@@ -196,11 +196,12 @@ def _lumitexel_template(pos, nrm, tan, rho_d, prm, cam, lx, ly, lz, lnx, lny, ln
 def make_lumitexel_kernel(point, lobe, post, name: str, cache: bool = False):
     """The fused lumitexel kernel of a BRDF's numba device functions (``inline="always"``):
 
-    * ``point(prm, p, uo, vo, co) -> (post, state)``: per point, from its parameters ``prm[p]`` and
-      the local view direction; ``post`` asks for the second pass;
+    * ``point(prm, p, uo, vo, co) -> state``: per point, from its parameters ``prm[p]`` and the
+      local view direction, a flat tuple of float32 whose first entry > 0 asks for the second pass
+      (parfors' array analysis fails on a nested one);
     * ``lobe(state, ui, vi, ci, cos_i, hu, hv, hc, cos_d) -> f_s cos_i``: its non-Lambertian term
       per LED (local light direction, ``cos_i = max(ci, 0)``, half vector, ``cos_d = w_i . h``);
-    * ``post(state, cos_d)``: a factor of that term, applied in a second loop where ``post``.
+    * ``post(state, cos_d)``: a factor of that term, applied in a second loop where asked.
 
     The kernel is the one template compiled with these functions as its globals. Only the kernels
     whose functions live in this file may be ``cache``d: numba's cache is invalidated by this file's
