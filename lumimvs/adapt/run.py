@@ -15,8 +15,11 @@ Layout::
 Every stage resumes: a killed fine-tune from its checkpoint (exactly), a killed reconstruction per
 view, a finished round is skipped. Round N adapts the weights of round N - 1 (round 0: the base
 model) on the confident points of round N - 1's reconstruction; a round that lowers the held-out
-loss by less than ``min_improvement`` ends the adaptation and its weights are not used. With too
-few confident points there is no adaptation: a warning, and the unadapted points stay the result.
+loss by less than ``min_improvement`` ends the adaptation and its weights are not used. A round is
+kept only if its reconstruction has more confident points than the one it adapted to: the held-out
+loss can fall while the stereo gets worse (docs/results.md, "Self-supervised adaptation"), and the
+count of points seen consistently by several views needs no ground truth. With too few confident
+points there is no adaptation: a warning, and the unadapted points stay the result.
 """
 
 from __future__ import annotations
@@ -57,6 +60,11 @@ class AdaptResult:
     """Lines for the user (too few confident points, ...)."""
     seconds: float = 0.0
     """Time this call spent on the adaptation (the base reconstruction excluded)."""
+
+
+def confident_points(capture, src: Path, cfg: AdaptConfig) -> int:
+    """How many fused points of the reconstruction in ``src`` are confident (``pairs.from_reconstruction``)."""
+    return int(len(P.from_reconstruction(src, capture, cams_from_object(capture), cfg).xyz))
 
 
 def _round_pairs(capture, src: Path, cfg: AdaptConfig, progress: bool):
@@ -192,10 +200,19 @@ def adapt(capture_dir, rec_dir, recon_cfg, cfg: AdaptConfig, overwrite: bool = F
         t = time.perf_counter()
         reconstruct(round_cfg(recon_cfg, model_dir), capture_dir, rd, progress=progress)
         times["reconstruct_s"] = time.perf_counter() - t
-        record.update(adapted=True, model_sha256=read_model_card(model_dir)["weights_sha256"], times=times,
-                      points_ply=str(rd / "points.ply"))
+        after, before = confident_points(capture, rd, cfg), record["points"]["confident"]
+        record.update(adapted=after > before, model_sha256=read_model_card(model_dir)["weights_sha256"], times=times,
+                      points_ply=str(rd / "points.ply"), confident_after=after)
+        if after <= before:
+            record["reason"] = (f"its reconstruction has no more confident points than the one it adapted to "
+                                f"({after} against {before})")
+            record["warnings"] = [f"note: adaptation round {n}: {record['reason']}; the "
+                                  f"{'unadapted' if n == 1 else f'round {n - 1}'} features are kept"]
+            result.warnings += record["warnings"]
         write_json_atomic(record_path, record)
         result.rounds.append(record)
+        if after <= before:
+            break
         final, src, prev_model = rd, rd, str(model_dir)
     if final is not None:
         data = (final / "points.ply").read_bytes()
@@ -209,6 +226,6 @@ def adapt(capture_dir, rec_dir, recon_cfg, cfg: AdaptConfig, overwrite: bool = F
         "format": ADAPT_FORMAT, "version": 1, "points": str(result.points),
         "final_round": None if final is None else int(final.name.split("_")[1]),
         "rounds": [{k: r.get(k) for k in ("round", "adapted", "reason", "points", "heldout_loss", "best_step", "steps",
-                                          "times")} for r in result.rounds],
+                                          "confident_after", "times")} for r in result.rounds],
         "warnings": result.warnings, "made_from": made_from})
     return result

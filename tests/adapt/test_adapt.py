@@ -192,3 +192,44 @@ def test_pairs_read_the_measurements_the_features_were_made_from(lite):
         want = masked_gaussian(cap.measurements(v, "model"), view_mask(cap, v), 1.0)[corr.rows[idx, v], corr.cols[idx, v]]
         np.testing.assert_array_equal(got[idx, v], want)
     assert not np.array_equal(got, gather_measurements(cap, corr))
+
+
+@pytest.mark.slow
+def test_a_round_is_kept_only_with_more_confident_points(lite, tmp_path, monkeypatch):
+    """The round's fine-tune and reconstruction run; whether it is the result follows the count of
+    confident points of its reconstruction against the one it adapted to (forced both ways here)."""
+    import lumimvs.adapt.run as R
+
+    root, model, cap_dir = lite
+    rec = tmp_path / "rec"
+    recon = ReconstructConfig(features=FeatureConfig(model=str(model), device="cpu", measurement_blur=0.0),
+                              patchmatch=PatchMatchConfig(window_radius=3, num_iterations=3))
+    cfg = AdaptConfig(steps=20, eval_every=10, patience=10, heldout_batches=2, generator_k=8, min_improvement=0.0,
+                      lr=3e-4)
+    # the lite network is too weak to fuse confident points: the round trains on the ground truth's
+    _, corr, (tr, held) = _gt_pairs(cap_dir, cfg)
+    counts = {"confident": len(corr.xyz), "train": len(tr), "heldout": len(held)}
+    monkeypatch.setattr(R, "_round_pairs", lambda capture, src, c, progress: (tr, held, dict(counts)))
+    seen = {}
+
+    def fewer(capture, src, c):
+        seen["src"] = src
+        return 0
+
+    monkeypatch.setattr(R, "confident_points", fewer)
+    res = adapt(cap_dir, rec, recon, cfg, progress=False)
+    record = json.loads((rec / "adapt" / "round_1" / "round.json").read_text())
+    assert seen["src"] == rec / "adapt" / "round_1"
+    assert record["adapted"] is False and record["confident_after"] == 0
+    assert f"(0 against {len(corr.xyz)})" in record["reason"]
+    assert res.points == rec / "points.ply" and not (rec / "adapt" / "points.ply").exists()
+    assert any("unadapted features are kept" in w for w in res.warnings)
+    assert (rec / "adapt" / "round_1" / "model" / "model.json").exists()  # kept for inspection, not used
+    # the same round judged again with more confident points: its weights and reconstruction are reused
+    (rec / "adapt" / "round_1" / "round.json").unlink()
+    monkeypatch.setattr(R, "confident_points", lambda capture, src, c: 10 ** 9)
+    res = adapt(cap_dir, rec, recon, cfg, progress=False)
+    assert res.points == rec / "adapt" / "points.ply"
+    assert res.points.read_bytes() == (rec / "adapt" / "round_1" / "points.ply").read_bytes()
+    summary = json.loads((rec / "adapt" / "adapt.json").read_text())
+    assert summary["final_round"] == 1 and summary["rounds"][0]["confident_after"] == 10 ** 9
