@@ -12,7 +12,7 @@ mask extent back-projected at that depth, plus 25 %.
 
 Folder (the driver's, ``lumimvs.pipeline``)::
 
-    REC/features/NN.npy, REC/features/pca.json, REC/masks/NN.png, REC/features/config.json
+    REC/features/NN.npy, NN.png (preview), pca.json, REC/masks/NN.png (lumimvs.features.maps), REC/features/config.json
     REC/mvs/photometric/{depth,normal,cost}/NN.npy    photometric pass
     REC/mvs/{depth,normal,cost,colmap,preview}/      geometric pass (the final maps)
     REC/points.ply                                   fused points, DiLiGenT world frame, mm
@@ -42,8 +42,8 @@ from lumimvs.cli_types import BATCH, PCA, bounded
 from lumimvs.datasets.diligent_mv import DiligentObject, open_object
 from lumimvs.datasets.measurements import MEASUREMENTS, METHODS  # noqa: F401 (METHODS: the --method choices)
 from lumimvs.errors import LumimvsError
-from lumimvs.io.files import OutputExistsError, atomic_path, check_output_dir, write_json_atomic
-from lumimvs.io.images import write_png
+from lumimvs.features.maps import write_feature_maps
+from lumimvs.io.files import OutputExistsError, check_output_dir, write_json_atomic
 from lumimvs.io.provenance import check_rerun, folder_identity
 from lumimvs.mvs.fusion import FusionConfig
 from lumimvs.mvs.patchmatch import PatchMatchConfig
@@ -144,8 +144,7 @@ class DiligentSource:
                 raise LumimvsError(f"{obj.views[v].mask_path}: the mask is empty")
 
     def write_features(self, rec: Path, overwrite: bool, progress: bool) -> dict:
-        fdir, mdir, masks = rec / "features", rec / "masks", self.masks
-        record = fdir / "config.json"
+        masks, record = self.masks, rec / "features" / "config.json"
         settings = self.cfg.feature_settings()
         if record.exists() and not overwrite:
             old = json.loads(record.read_text())
@@ -156,14 +155,7 @@ class DiligentSource:
         else:
             per_view, pca, info = MEASUREMENTS[self.cfg.method](self.cfg, self.obj, masks, progress)
             info.update(config=settings, made_from=self.made_from)
-            for v in range(self.num_views):
-                fmap = np.zeros((self.obj.height, self.obj.width, per_view[v].shape[1]), np.float32)
-                fmap[masks[v]] = per_view[v]
-                with atomic_path(fdir / f"{v:02d}.npy") as tmp:
-                    np.save(tmp, fmap)
-                write_png(mdir / f"{v:02d}.png", masks[v].astype(np.uint8) * 255)
-            if pca is not None:
-                pca.save(fdir / "pca.json")
+            write_feature_maps(rec, per_view, masks, pca)
             write_json_atomic(record, info)
         return {**self.made_from, "features": settings}
 

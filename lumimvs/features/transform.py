@@ -42,11 +42,11 @@ from lumimvs.cli_config import check_bounds
 from lumimvs.cli_types import BATCH, NON_NEGATIVE, NON_NEGATIVE_INT, bounded, check_number
 from lumimvs.cli_types import PCA as PCA_RANGE
 from lumimvs.errors import FormatError, LumimvsError
+from lumimvs.features.maps import write_feature_maps
 from lumimvs.features.pca import PCA, fit_pca
 from lumimvs.features.registry import get_method, method_names
 from lumimvs.features.smoothing import auto_blur
 from lumimvs.io.files import atomic_path, check_output_dir, load_npy, write_json_atomic
-from lumimvs.io.images import write_png
 from lumimvs.io.provenance import capture_identity, check_rerun
 
 
@@ -200,17 +200,6 @@ def transform_measurements(net, meas: np.ndarray, view_spec: np.ndarray, batch: 
     return out.reshape(n, C * d)
 
 
-def _preview(path: Path, fmap: np.ndarray, mask: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
-    """First three channels mapped to [0, 1] by fixed per-channel ranges (same colours in all views)."""
-    k = min(3, fmap.shape[2])
-    img = np.zeros(mask.shape + (3,), np.float32)
-    img[..., :k] = np.clip((fmap[..., :k] - lo[:k]) / np.maximum(hi[:k] - lo[:k], 1e-12), 0, 1)
-    if k == 1:
-        img[..., 1] = img[..., 2] = img[..., 0]
-    img[~mask] = 0
-    write_png(path, (img * 255 + 0.5).astype(np.uint8))
-
-
 def feature_view(method_name: str, capture_dir: str, cfg: FeatureConfig, v: int, path: str,
                  rng_from: str | None) -> int:
     """The task of view ``v`` of a method with ``per_view_tasks``: its raw features, mask after
@@ -292,7 +281,7 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
     cfg.validate()
     out = check_output_dir(out_dir)
     capture = ScreenedCapture.of(load_capture(capture_dir))
-    fdir, mdir = out / "features", out / "masks"
+    fdir = out / "features"
     done = fdir / "config.json"
     method = get_method(cfg.method)
     model_sha = method.model_sha(capture, cfg)
@@ -324,22 +313,9 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
     if method.always_pca or per_view[0].shape[1] > cfg.pca_components:
         pca = fit_pca(np.concatenate(per_view), cfg.pca_components, seed=cfg.seed)
         per_view = [pca.transform(f) for f in per_view]
-    fdir.mkdir(parents=True, exist_ok=True)  # no map is written before every photo has been read
-    mdir.mkdir(parents=True, exist_ok=True)
-    if pca is not None:
-        pca.save(fdir / "pca.json")
-    allf = np.concatenate(per_view)
-    lo, hi = np.percentile(allf, 1, axis=0), np.percentile(allf, 99, axis=0)
-    H, W = masks[0].shape
-    for v in range(V):
-        fmap = np.zeros((H, W, allf.shape[1]), np.float32)
-        fmap[masks[v]] = per_view[v]
-        with atomic_path(fdir / f"{v:02d}.npy") as tmp:
-            np.save(tmp, fmap)
-        _preview(fdir / f"{v:02d}.png", fmap, masks[v], lo, hi)
-        write_png(mdir / f"{v:02d}.png", masks[v].astype(np.uint8) * 255)
+    written = write_feature_maps(out, per_view, masks, pca)  # no map is written before every photo has been read
     doc = {"method": cfg.method, "config": cfg.to_dict(), "capture": str(capture.root), "views": V,
-           "channels": int(allf.shape[1]), "pixels": int(len(allf)), "made_from": made_from,
+           **written, "made_from": made_from,
            "saturated_pixels": {"total": int(sum(saturated)), "per_view": saturated,
                                 "masked_out": cfg.mask_saturated}}
     if blur is not None:
