@@ -17,7 +17,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from lumimvs.render.kernels import make_lumitexel_kernel
+from lumimvs.render.kernels import make_lumitexel_kernel, reads_nothing, unit_factor
 
 BUILTIN = ("lumimvs.render.brdf_ggx",)
 """The modules of the built-in BRDFs."""
@@ -35,8 +35,11 @@ class Brdf:
     """Its per-point parameters besides ``rho_d``, in ``kernel_params`` column order."""
     numba_point: ClassVar = None
     numba_lobe: ClassVar = None
-    numba_post: ClassVar = None
-    """The njit (``inline="always"``) device functions of ``make_lumitexel_kernel``, class attributes."""
+    """The njit (``inline="always"``) device functions of ``make_lumitexel_kernel`` (class
+    attributes), with its ``load``, ``post_load`` and ``post``, by default none."""
+    numba_load: ClassVar = reads_nothing
+    numba_post_load: ClassVar = reads_nothing
+    numba_post: ClassVar = unit_factor
 
     def eval(self, wi, wo, params: Mapping):
         """``f(w_i, w_o)`` (1/sr) of local unit directions ``(..., 3)`` (numpy or torch); ``params``:
@@ -51,21 +54,19 @@ class Brdf:
             raise ValueError(f"the {self.name} BRDF takes no Fresnel")
         return {p: np.asarray(getattr(points, p)) for p in self.params}
 
-    def kernel_params(self, points, fresnel=None) -> np.ndarray:
-        """``(P, n)`` float32 C-contiguous per-point parameters, the fused kernel's ``prm``."""
+    def kernel_params(self, points, fresnel=None) -> tuple[np.ndarray, ...]:
+        """The fused kernel's ``prm``: a tuple of C-contiguous float32 arrays, by default one ``(P,)``
+        per name of ``params`` (the device functions read ``prm[i][p]``)."""
         cols = self.point_params(points, fresnel)
-        out = np.empty((len(points), len(self.params)), np.float32)
-        for i, p in enumerate(self.params):
-            out[:, i] = cols[p]
-        return out
+        return tuple(np.ascontiguousarray(cols[p], np.float32) for p in self.params)
 
     def kernel(self):
         """The compiled fused kernel of this BRDF (made on first use, once per process)."""
         k = self.__dict__.get("_kernel")
         if k is None:
             cls = type(self)  # a numba dispatcher read through an instance would bind it as a method
-            k = self._kernel = make_lumitexel_kernel(cls.numba_point, cls.numba_lobe, cls.numba_post,
-                                                     self.name.replace("-", "_"))
+            k = self._kernel = make_lumitexel_kernel(cls.numba_load, cls.numba_point, cls.numba_lobe,
+                                                     cls.numba_post_load, cls.numba_post, self.name.replace("-", "_"))
         return k
 
     def sample_material(self, rng: np.random.Generator, k: int, cfg) -> tuple[dict[str, np.ndarray], object]:

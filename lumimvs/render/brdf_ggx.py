@@ -1,7 +1,7 @@
 """The paper's BRDF, anisotropic GGX with a per-point Fresnel, as the registry's ``"ggx"``.
 
-Its formula is ``lumimvs.render.ggx.ggx_brdf``, its kernel functions ``ggx_point``, ``ggx_lobe``
-and ``ggx_post`` of ``lumimvs.render.kernels`` (kept there so that numba's disk cache of the
+Its formula is ``lumimvs.render.ggx.ggx_brdf``, its kernel functions the ``ggx_*`` of
+``lumimvs.render.kernels`` (kept there so that numba's disk cache of the
 kernel follows their edits), its Fresnel ``lumimvs.render.fresnel.Fresnel``, and its sampler the
 generator of DESIGN.md ("Samples") with the material options of ``SamplingConfig``.
 """
@@ -13,7 +13,7 @@ import numpy as np
 from lumimvs.render import kernels
 from lumimvs.render.brdf import Brdf, register_brdf
 from lumimvs.render.fresnel import Fresnel, metal_channels, normal_reflectance
-from lumimvs.render.ggx import F0_DIELECTRIC, ggx_brdf
+from lumimvs.render.ggx import ggx_brdf
 
 FRESNEL_PARAMS = ("f0", "eta", "k")
 """The ``Fresnel`` fields, passed to ``eval`` only for points that have one."""
@@ -26,7 +26,8 @@ class Ggx(Brdf):
 
     name = "ggx"
     params = ("rho_s", "alpha_x", "alpha_y")
-    numba_point, numba_lobe, numba_post = kernels.ggx_point, kernels.ggx_lobe, kernels.ggx_post
+    numba_load, numba_point, numba_lobe = kernels.ggx_load, kernels.ggx_point, kernels.ggx_lobe
+    numba_post_load, numba_post = kernels.ggx_post_load, kernels.ggx_post
 
     def eval(self, wi, wo, params):
         fres = {f: params[f] for f in FRESNEL_PARAMS if f in params}
@@ -41,15 +42,13 @@ class Ggx(Brdf):
         return out
 
     def kernel_params(self, points, fresnel=None):
-        """``(P, 6)``: ``rho_s, alpha_x, alpha_y, f0, eta, k`` (``eta > 0``: the exact Fresnel)."""
-        out = np.zeros((len(points), 6), np.float32)
-        out[:, :3] = super().kernel_params(points)
+        """``(rho_s, alpha_x, alpha_y, f0 (P,), ior (P, 2))``, ``f0`` and ``ior`` empty without a Fresnel."""
+        f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
+        cols = self.point_params(points, fresnel)
+        own = tuple(f32(cols[p]) for p in self.params)
         if fresnel is None:
-            out[:, 3] = F0_DIELECTRIC
-        else:
-            for i, col in enumerate(self.point_params(points, fresnel)[f] for f in FRESNEL_PARAMS):
-                out[:, 3 + i] = col
-        return out
+            return (*own, np.zeros(0, np.float32), np.zeros((0, 2), np.float32))
+        return (*own, f32(cols["f0"]), f32(np.stack([cols["eta"], cols["k"]], -1)))
 
     def kernel(self):
         return kernels.lumitexel_kernel  # the module's instance: compiled from the same functions, cached on disk

@@ -27,6 +27,7 @@ import numba as nb
 import numpy as np
 
 import lumimvs.numba_setup  # noqa: F401  (the threading layer, before any kernel runs)
+from lumimvs.render.ggx import F0_DIELECTRIC
 
 PSI_COSINE, PSI_POWER, PSI_TABLE = 0, 1, 2
 _FASTMATH = {"contract", "arcp", "reassoc", "nsz"}  # no nnan/ninf/afn: inputs are guarded, and approximate functions buy nothing here
@@ -68,22 +69,33 @@ def _geometry(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, uo, vo, co, lx,
     zero = np.float32(0.0)
     wx, wy, wz, ui, vi, ci, r2 = _to_led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, lx, ly, lz)
     cos_emit = max(-(wx * lnx[l] + wy * lny[l] + wz * lnz[l]), zero)
+    cos_i = max(ci, zero)
     hu, hv, hc, cos_d = _half(ui, vi, ci, uo, vo, co)
-    return le[l] / r2, cos_emit, ui, vi, ci, max(ci, zero), hu, hv, hc, cos_d
+    return le[l] / r2, cos_emit, ui, vi, ci, cos_i, hu, hv, hc, cos_d
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
-def ggx_point(prm, p, uo, vo, co):
-    """GGX's per-point state from ``prm[p] = (rho_s, alpha_x, alpha_y, f0, eta, k)`` and the local
-    view direction; first 1 for the exact-Fresnel second pass (then F0 = 1, see above), else 0."""
-    one, zero = np.float32(1.0), np.float32(0.0)
-    ax, ay, f0, eta = prm[p, 1], prm[p, 2], prm[p, 3], prm[p, 4]
+def ggx_load(prm, p):
+    """GGX's roughness ``(alpha_x, alpha_y)`` of point ``p``, read before the view direction."""
+    return prm[1][p], prm[2][p]
+
+
+@nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
+def ggx_point(prm, p, ld, uo, vo, co, one, zero):
+    """GGX's per-point state from ``prm = (rho_s, alpha_x, alpha_y, f0, ior)`` (``f0`` ``(0,)`` for
+    the paper's 0.04, ``ior (P, 2)`` complex IORs ``(eta, k)`` where ``eta > 0``, or ``(0, 2)``),
+    its roughness ``ld`` and the local view direction; first whether the exact-Fresnel second pass
+    runs (then F0 = 1)."""
+    rho_s, f0_, ior = prm[0], prm[3], prm[4]
+    ax, ay = ld
     g1o = np.float32(2.0) * co / (co + math.sqrt(co * co + ax * ax * uo * uo + ay * ay * vo * vo))
-    spec_scale = prm[p, 0] * g1o / (np.float32(4.0) * co) * np.float32(_INV_PI) / (ax * ay)
-    exact = eta > zero
+    spec_scale = rho_s[p] * g1o / (np.float32(4.0) * co) * np.float32(_INV_PI) / (ax * ay)
+    iax2, iay2, ax2, ay2 = one / (ax * ax), one / (ay * ay), ax * ax, ay * ay
+    f0 = np.float32(F0_DIELECTRIC) if f0_.shape[0] == 0 else f0_[p]
+    exact = ior.shape[0] != 0 and ior[p, 0] > zero
     if exact:
         f0 = one
-    return one if exact else zero, one / (ax * ax), one / (ay * ay), ax * ax, ay * ay, spec_scale, f0, eta, prm[p, 5]
+    return exact, iax2, iay2, ax2, ay2, spec_scale, f0
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
@@ -115,22 +127,40 @@ def fresnel_exact(c, eta, k):
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
-def ggx_post(st, cos_d):
+def ggx_post_load(prm, p):
+    """The complex IOR ``(eta, k)`` of a point with an exact Fresnel, for its second pass."""
+    return prm[4][p, 0], prm[4][p, 1]
+
+
+@nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
+def ggx_post(st, pl, cos_d):
     """The second pass of a point with an exact Fresnel: the factor of its specular term."""
-    return fresnel_exact(cos_d, st[7], st[8])
+    return fresnel_exact(cos_d, pl[0], pl[1])
+
+
+@nb.njit(inline="always")
+def reads_nothing(prm, p):
+    """The ``load`` or ``post_load`` of a BRDF that needs none."""
+    return np.float32(0.0)
+
+
+@nb.njit(inline="always")
+def unit_factor(st, pl, cos_d):
+    """The ``post`` of a BRDF without a second pass."""
+    return np.float32(1.0)
 
 
 def _lumitexel_template(pos, nrm, tan, rho_d, prm, cam, lx, ly, lz, lnx, lny, lnz, le, psi_mode, exponent, table,
                         vis, vis_cell, split, out):
     """``out (P, C, L)`` = lumitexels of world-frame points; ``psi_mode`` one of ``PSI_*``;
-    ``prm (P, n)`` the BRDF's per-point parameters (``Brdf.kernel_params``); ``vis`` a ``(P, L)``
+    ``prm`` the BRDF's per-point parameter arrays (``Brdf.kernel_params``); ``vis`` a ``(P, L)``
     visibility factor, or ``(0, 0)`` for none; with ``vis_cell`` (``(L,)`` int64, else ``(0,)``)
     ``vis`` is ``(P, n_cells)`` and LED ``l`` reads column ``vis_cell[l]``.
 
     With ``split``, ``out (P, 2, L)`` receives the diffuse part per unit ``rho_d / pi`` and the
     specular part separately (``c = rho_d / pi * out[:, 0] + out[:, 1]``), so a caller that only
     needs patterns' dot products with RGB lumitexels does 2 instead of 3 products per LED.
-    ``brdf_point``, ``brdf_lobe`` and ``brdf_post`` are the BRDF's (``make_lumitexel_kernel``).
+    The ``brdf_*`` functions are the BRDF's (``make_lumitexel_kernel``).
     """
     n_pts, n_ch, n_led = out.shape
     one, zero = np.float32(1.0), np.float32(0.0)
@@ -139,6 +169,7 @@ def _lumitexel_template(pos, nrm, tan, rho_d, prm, cam, lx, ly, lz, lnx, lny, ln
         nx, ny, nz = nrm[p, 0], nrm[p, 1], nrm[p, 2]
         tx, ty, tz = tan[p, 0], tan[p, 1], tan[p, 2]
         bx, by, bz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+        ld = brdf_load(prm, p)  # noqa: F821  (the brdf_* are bound by make_lumitexel_kernel)
         ox, oy, oz = cam[0] - px, cam[1] - py, cam[2] - pz
         inv = one / math.sqrt(ox * ox + oy * oy + oz * oz)
         ox, oy, oz = ox * inv, oy * inv, oz * inv
@@ -147,7 +178,7 @@ def _lumitexel_template(pos, nrm, tan, rho_d, prm, cam, lx, ly, lz, lnx, lny, ln
         if co <= zero:
             out[p, :, :] = zero
             continue
-        st = brdf_point(prm, p, uo, vo, co)  # noqa: F821  (bound by make_lumitexel_kernel)
+        st = brdf_point(prm, p, ld, uo, vo, co, one, zero)  # noqa: F821
         # per LED: diffuse weight E Psi cos_i / r^2 and specular E Psi f_s cos_i / r^2
         dif = np.empty(n_led, dtype=np.float32)
         spe = np.empty(n_led, dtype=np.float32)
@@ -173,10 +204,11 @@ def _lumitexel_template(pos, nrm, tan, rho_d, prm, cam, lx, ly, lz, lnx, lny, ln
                 g *= _table(ce, table)
                 dif[l] = g * cos_i
                 spe[l] = g * brdf_lobe(st, ui, vi, ci, cos_i, hu, hv, hc, cos_d)  # noqa: F821
-        if st[0] > zero:
+        if st[0]:
+            pl = brdf_post_load(prm, p)  # noqa: F821
             for l in range(n_led):
                 _, _, _, ui, vi, ci, _ = _to_led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, lx, ly, lz)
-                spe[l] *= brdf_post(st, _half(ui, vi, ci, uo, vo, co)[3])  # noqa: F821
+                spe[l] *= brdf_post(st, pl, _half(ui, vi, ci, uo, vo, co)[3])  # noqa: F821
         if split:
             for l in range(n_led):
                 w = one if vis.shape[0] == 0 else vis[p, l if vis_cell.shape[0] == 0 else vis_cell[l]]
@@ -193,28 +225,35 @@ def _lumitexel_template(pos, nrm, tan, rho_d, prm, cam, lx, ly, lz, lnx, lny, ln
                     out[p, c, l] = (kd * dif[l] + spe[l]) * vis[p, l if vis_cell.shape[0] == 0 else vis_cell[l]]
 
 
-def make_lumitexel_kernel(point, lobe, post, name: str, cache: bool = False):
-    """The fused lumitexel kernel of a BRDF's numba device functions (``inline="always"``):
+def make_lumitexel_kernel(load, point, lobe, post_load, post, name: str, cache: bool = False):
+    """The fused lumitexel kernel of a BRDF's numba device functions (``inline="always"``), with
+    ``prm`` its ``Brdf.kernel_params`` (a tuple of arrays, ``prm[i][p]`` point ``p``'s):
 
-    * ``point(prm, p, uo, vo, co) -> state``: per point, from its parameters ``prm[p]`` and the
-      local view direction, a flat tuple of float32 whose first entry > 0 asks for the second pass
-      (parfors' array analysis fails on a nested one);
+    * ``load(prm, p) -> ld``: what it reads of point ``p`` before the view direction is known;
+    * ``point(prm, p, ld, uo, vo, co, one, zero) -> state``: per point, with the local view
+      direction; a flat tuple whose first entry (a bool) asks for the second pass (parfors' array
+      analysis fails on a nested one). ``one`` and ``zero`` are the kernel's float32 1 and 0;
     * ``lobe(state, ui, vi, ci, cos_i, hu, hv, hc, cos_d) -> f_s cos_i``: its non-Lambertian term
       per LED (local light direction, ``cos_i = max(ci, 0)``, half vector, ``cos_d = w_i . h``);
-    * ``post(state, cos_d)``: a factor of that term, applied in a second loop where asked.
+    * ``post_load(prm, p) -> pl`` and ``post(state, pl, cos_d)``: a factor of that term, applied
+      in a second loop where asked (``reads_nothing`` and ``unit_factor`` for none).
 
-    The kernel is the one template compiled with these functions as its globals. Only the kernels
-    whose functions live in this file may be ``cache``d: numba's cache is invalidated by this file's
-    changes alone.
+    GGX's split into these hooks keeps each of its loads and constants where its hand-fused
+    kernel had them, as fast-math reassociation follows the order of the loads: its kernel makes
+    the bits it always has. The kernel is the one template compiled with these functions as its
+    globals. Only a kernel whose functions live in this file may be ``cache``d: numba's cache is
+    invalidated by this file's changes alone.
     """
-    glb = dict(_lumitexel_template.__globals__, brdf_point=point, brdf_lobe=lobe, brdf_post=post)
+    glb = dict(_lumitexel_template.__globals__, brdf_load=load, brdf_point=point, brdf_lobe=lobe,
+               brdf_post_load=post_load, brdf_post=post)
     fn = types.FunctionType(_lumitexel_template.__code__, glb, f"lumitexel_kernel_{name}")
     fn.__qualname__, fn.__doc__ = fn.__name__, _lumitexel_template.__doc__
     return nb.njit(parallel=True, fastmath=_FASTMATH, cache=cache)(fn)
 
 
 #: GGX's kernel, the one training and simulation run (compiled once, cached on disk).
-lumitexel_kernel = make_lumitexel_kernel(ggx_point, ggx_lobe, ggx_post, "ggx", cache=True)
+lumitexel_kernel = make_lumitexel_kernel(ggx_load, ggx_point, ggx_lobe, ggx_post_load, ggx_post, "ggx",
+                                         cache=True)
 
 
 @nb.njit(fastmath=_FASTMATH, cache=True)

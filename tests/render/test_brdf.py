@@ -27,19 +27,14 @@ def _unit(v):
 
 # ---------------------------------------------------------------- the test-only BRDF
 @nb.njit(inline="always")
-def phong_point(prm, p, uo, vo, co):
-    n = prm[p, 1]
-    return np.float32(0.0), prm[p, 0] * (n + np.float32(2.0)) * np.float32(0.5 / math.pi), n
+def phong_point(prm, p, ld, uo, vo, co, one, zero):
+    rho_s, n = prm[0][p], prm[1][p]
+    return False, rho_s * (n + np.float32(2.0)) * np.float32(0.5 / math.pi), n
 
 
 @nb.njit(inline="always")
 def phong_lobe(st, ui, vi, ci, cos_i, hu, hv, hc, cos_d):
     return st[1] * math.exp(st[2] * math.log(max(hc, np.float32(1e-30)))) * cos_i
-
-
-@nb.njit(inline="always")
-def phong_post(st, cos_d):
-    return np.float32(1.0)
 
 
 def phong_exponent(alpha):
@@ -53,7 +48,7 @@ class Phong(Brdf):
 
     name = "phong-test"
     params = ("rho_s", "exponent")
-    numba_point, numba_lobe, numba_post = phong_point, phong_lobe, phong_post
+    numba_point, numba_lobe = phong_point, phong_lobe
 
     def eval(self, wi, wo, params):
         h = wi + wo
