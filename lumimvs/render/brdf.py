@@ -32,7 +32,7 @@ class Brdf:
     name: ClassVar[str]
     """The registry name (``render_lumitexels(..., brdf=name)``)."""
     params: ClassVar[tuple[str, ...]]
-    """Its per-point parameters besides ``rho_d``, in ``kernel_params`` column order."""
+    """Its per-point parameters besides ``rho_d`` (the order of the default ``kernel_params``)."""
     numba_point: ClassVar = None
     numba_lobe: ClassVar = None
     """The njit (``inline="always"``) device functions of ``make_lumitexel_kernel`` (class
