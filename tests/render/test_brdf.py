@@ -168,6 +168,7 @@ def test_ggx_fast_paths_match_reference_with_fresnel(rng):
 
 
 # ---------------------------------------------------------------- the test-only BRDF through every path
+@pytest.mark.slow  # compiles the Phong kernel (numba caches no closure)
 def test_phong_closed_form_one_led():
     # point at the origin, normal +z; LED at (120, 0, 160) facing it: r = 200, w_i = (0.6, 0, 0.8)
     pts = SurfacePoints(np.zeros((1, 3)), np.array([[0.0, 0, 1]]), np.array([[1.0, 0, 0]]),
@@ -184,6 +185,7 @@ def test_phong_closed_form_one_led():
     assert render_lumitexels(pts, rig, 0.0, brdf="ggx")[0, 0] != pytest.approx(expected, rel=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("channels", [None, 3])
 def test_phong_fast_paths_match_reference(channels, rng):
     rig = get_preset("lightstage-lite")
@@ -195,6 +197,7 @@ def test_phong_fast_paths_match_reference(channels, rng):
         assert rel_error(render_lumitexels(pts, rig, theta, backend=backend, brdf="phong-test"), ref) <= 1e-5
 
 
+@pytest.mark.slow  # compiles the Phong kernel (numba caches no closure)
 def test_phong_sampler_hook(rng):
     rig = get_preset("lightstage-lite")
     batch = sample_training_batch(rig, 24, np.random.default_rng(3), SamplingConfig(alpha_range=(0.15, 0.5)),
