@@ -13,9 +13,8 @@ from pathlib import Path
 
 import click
 
-from lumimvs.capture.simulate import SimulateConfig
 from lumimvs.cli_config import ConfigOptions, build, field_docs, help_text
-from lumimvs.cli_types import NON_NEGATIVE, OUT_DIR, POSITIVE, finite
+from lumimvs.cli_types import OUT_DIR, POSITIVE
 from lumimvs.datasets.diligent_synth import SynthConfig
 from lumimvs.datasets.diligent_train import DiligentTrainConfig
 from lumimvs.datasets.measurements import MEASUREMENTS
@@ -31,18 +30,8 @@ def _help_from(cls: type, names) -> dict:
     return {f: {"help": help_text(docs[f])} for f in names}
 
 
-#: ``diligent synth``: types, and help for the fields SynthConfig leaves undocumented. The bounds are
-#: still written here: SynthConfig's fields do not declare theirs (``cli_types.bounded``) yet.
-SYNTH_OPTIONS = {
-    "scene": {"type": click.STRING, "help": "Built-in scene or scene JSON."},  # the field takes a dict too
-    "views": {"type": click.IntRange(2, 99)},
-    "distance_mm": {"type": POSITIVE, "metavar": "MM"},
-    "fill": {"type": finite(0, 1, min_open=True)},
-    "full_well": {"type": POSITIVE, "metavar": "E", **_help_from(SimulateConfig, ["full_well"])["full_well"]},
-    "read_noise": {"type": NON_NEGATIVE, "metavar": "E", **_help_from(SimulateConfig, ["read_noise"])["read_noise"]},
-    "seed": {"type": click.IntRange(min=0)},
-    "headroom": {"type": POSITIVE},
-}
+#: ``diligent synth``: SynthConfig's fields declare their bounds; ``scene`` is typed here.
+SYNTH_OPTIONS = {"scene": {"type": click.STRING, "help": "Built-in scene or scene JSON."}}  # the field takes a dict too
 SYNTH = ConfigOptions(SynthConfig, exclude=("width", "height"), overrides=SYNTH_OPTIONS)  # both: --size W H
 
 #: ``diligent train``: TrainConfig's docstrings for the fields DiligentTrainConfig leaves undocumented

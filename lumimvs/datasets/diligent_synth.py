@@ -26,9 +26,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import click
 import numpy as np
 
 from lumimvs.capture.scenes import Scene, load_scene
+from lumimvs.cli_config import check_bounds
+from lumimvs.cli_types import NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, bounded, finite
 from lumimvs.datasets.diligent_mv import (
     CALIB_FILE,
     LIGHT_DIR_FILE,
@@ -60,20 +63,25 @@ class SynthConfig:
     """Built-in scene name, scene JSON path, or scene dict (``lumimvs.capture.scenes``)."""
     width: int = DEFAULT_SIZE[0]
     height: int = DEFAULT_SIZE[1]
-    views: int = DEFAULT_VIEWS
+    views: int = bounded(DEFAULT_VIEWS, click.IntRange(2, 99))
     """Turntable views (the benchmark: 20; fewer only for quick tests)."""
-    distance_mm: float = 1500.0
+    distance_mm: float = bounded(1500.0, POSITIVE, metavar="MM")
     """Camera distance from the turntable axis (the benchmark's camera is about 1.5 m away)."""
-    fill: float = 0.8
+    fill: float = bounded(0.8, finite(0, 1, min_open=True))
     """Share of the image height the object's largest extent covers."""
     noise: bool = True
     """Shot noise (``full_well`` electrons at full scale) and read noise (``read_noise`` electrons)."""
-    full_well: float = 20000.0
-    read_noise: float = 3.0
-    seed: int = 0
+    full_well: float = bounded(20000.0, POSITIVE, metavar="E")
+    """Electrons at the full-scale pixel value (sets the shot-noise level)."""
+    read_noise: float = bounded(3.0, NON_NEGATIVE, metavar="E")
+    """Read noise, electrons (standard deviation)."""
+    seed: int = bounded(0, NON_NEGATIVE_INT)
     """Seed of the light jitter and intensities, and (per view) of the noise."""
-    headroom: float = 1.05
+    headroom: float = bounded(1.05, POSITIVE)
     """Exposure: the brightest probe pixel lands at ``1 / headroom`` of full scale."""
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
 
 
 # ------------------------------------------------------------------ setup
