@@ -8,6 +8,26 @@ from pathlib import Path
 
 import numpy as np
 
+from lumimvs.io.files import atomic_path
+
+
+def _pyplot():
+    """matplotlib's pyplot on the file-only backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    """``fig`` as a PNG at ``path``, written atomically; the figure is closed."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    _pyplot().close(fig)
+    return path
+
 
 def _display(img: np.ndarray) -> np.ndarray:
     """Linear photo -> displayable sRGB-ish [0, 1]."""
@@ -28,10 +48,7 @@ def object_box(capture_dir: Path, view: int = 0, margin: int = 8) -> tuple[slice
 
 
 def _figure_row(path: Path, images: list[np.ndarray], titles: list[str], suptitle: str, cmap=None) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, axes = plt.subplots(1, len(images), figsize=(4.2 * len(images), 3.6), squeeze=False)
     for ax, img, title in zip(axes[0], images, titles):
@@ -40,12 +57,7 @@ def _figure_row(path: Path, images: list[np.ndarray], titles: list[str], suptitl
         ax.axis("off")
     fig.suptitle(suptitle)
     fig.tight_layout()
-    from lumimvs.io.files import atomic_path
-
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def draw_inputs(capture_dir: Path, rec_root: Path, methods, out: Path, view: int = 0) -> Path:
@@ -85,10 +97,7 @@ def draw_depths(capture_dir: Path, rec_root: Path, methods, out: Path, view: int
         img = np.where(d > 0, d, np.nan)[box]
         images.append(img)
         titles.append(f"{m}: {100 * np.sum(d > 0) / n_obj:.0f} % of the object's pixels")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, axes = plt.subplots(1, len(images), figsize=(4.2 * len(images), 3.6), squeeze=False)
     for ax, img, title in zip(axes[0], images, titles):
@@ -97,24 +106,15 @@ def draw_depths(capture_dir: Path, rec_root: Path, methods, out: Path, view: int
         ax.axis("off")
     fig.colorbar(im, ax=axes[0].tolist(), shrink=0.8, label="depth, mm")
     fig.suptitle(f"filtered depth maps of view {view} (photometric + geometric PatchMatch)")
-    from lumimvs.io.files import atomic_path
-
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def draw_clouds(capture_dir: Path, results: dict, out: Path, tau: float = 1.0, view: int = 0) -> Path:
     """Each point cloud seen from the camera of ``view``, coloured by its distance to the true surface."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     from lumimvs.capture.format import load_capture
     from lumimvs.evaluate.against_gt import ground_truth
-    from lumimvs.io.files import atomic_path
     from lumimvs.io.ply import read_ply, read_points_ply
     from lumimvs.mvs.geometry import cams_from_object
 
@@ -148,19 +148,11 @@ def draw_clouds(capture_dir: Path, results: dict, out: Path, tau: float = 1.0, v
                      f"@ {tau:g} mm", fontsize=10)
     fig.colorbar(sc, ax=axes[0].tolist(), shrink=0.8, label="distance to the true surface, mm")
     fig.suptitle(f"fused point clouds from the camera of view {view}")
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def draw_error_bars(results: dict, out: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from lumimvs.io.files import atomic_path
+    plt = _pyplot()
 
     methods = list(results)
     taus = results[methods[0]]["taus"]
@@ -175,7 +167,4 @@ def draw_error_bars(results: dict, out: Path) -> Path:
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    return out
+    return _save(fig, out)
