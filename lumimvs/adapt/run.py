@@ -17,8 +17,9 @@ view, a finished round is skipped. Round N adapts the weights of round N - 1 (ro
 model) on the confident points of round N - 1's reconstruction; a round that lowers the held-out
 loss by less than ``min_improvement`` ends the adaptation and its weights are not used. A round is
 kept only if its reconstruction has more confident points than the one it adapted to: the held-out
-loss can fall while the stereo gets worse (docs/results.md, "Self-supervised adaptation"), and the
-count of points seen consistently by several views needs no ground truth. With too few confident
+loss can fall while the stereo gets worse, and the count of points seen consistently by several
+views needs no ground truth. It is not sufficient: a depth bias shared by every view passes it
+(docs/results.md, "Self-supervised adaptation" and "A second independent scene"). With too few confident
 points there is no adaptation: a warning, and the unadapted points stay the result.
 """
 
