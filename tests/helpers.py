@@ -32,3 +32,15 @@ def random_points(rng: np.random.Generator, P: int, channels: int | None = None,
 
 # a small, fast capture configuration: the lite rig (1,536 LEDs) at 1/32 of the 4096 x 3000 sensor (128 x 94)
 SMALL_CAPTURE = dict(rig="lightstage-lite", scale=1 / 32, views=4, supersample=1, shadows=False, noise=False, file_type="tiff")
+
+
+def gt_surface(capture, spacing=0.05):
+    """Dense samples of the capture's ground-truth mesh and their KD-tree."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from lumimvs.evaluate.geometry import sample_mesh_surface
+
+    mesh = trimesh.load(capture / "gt" / "mesh.ply", force="mesh")
+    pts, _ = sample_mesh_surface(mesh.vertices, mesh.faces, spacing)
+    return cKDTree(pts)

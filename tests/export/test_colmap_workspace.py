@@ -5,7 +5,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import gt_surface
+from helpers import gt_surface
 from scipy.spatial import cKDTree
 
 from lumimvs.cli import main
