@@ -97,6 +97,7 @@ def test_heldout_split_is_by_cells_and_seeded():
     assert not any(tuple(c) in cells for c in np.floor(xyz[~a] / 5).astype(int))
 
 
+@pytest.mark.slow
 def test_finetune_lowers_the_heldout_loss_resumes_exactly_and_reproduces_features(lite, tmp_path, monkeypatch):
     root, model, cap_dir = lite
     cap, corr, (tr, held) = _gt_pairs(cap_dir, FAST)
@@ -152,6 +153,7 @@ def test_finetune_lowers_the_heldout_loss_resumes_exactly_and_reproduces_feature
         run_features(FeatureConfig(method="adapted-features", model=str(model)), cap_dir, tmp_path / "r2", progress=False)
 
 
+@pytest.mark.slow
 def test_too_few_points_warns_and_keeps_the_unadapted_features(lite, tmp_path, capsys):
     root, model, cap_dir = lite
     rec = tmp_path / "rec"
@@ -179,6 +181,7 @@ def test_too_few_points_warns_and_keeps_the_unadapted_features(lite, tmp_path, c
     assert main(args + ["--method", "fullon", "--adapt"]) == 2
 
 
+@pytest.mark.slow
 def test_pairs_read_the_measurements_the_features_were_made_from(lite):
     from lumimvs.adapt.pairs import gather_measurements
     from lumimvs.features.smoothing import masked_gaussian

@@ -15,6 +15,8 @@ from lumimvs.io.colmap import read_points_visibility, write_dense_workspace
 from lumimvs.io.ply import read_points_ply
 from lumimvs.mvs.fusion import FusionConfig, fuse
 
+pytestmark = pytest.mark.slow  # reconstructs the shared small capture (small_rec) and runs pycolmap
+
 pycolmap = pytest.importorskip("pycolmap")
 
 
@@ -125,7 +127,6 @@ def test_maps_round_trip_bit_exact(small_rec, workspace):
     assert np.mean([len(v) >= 2 for v in vis]) > 0.95
 
 
-@pytest.mark.slow
 def test_pycolmap_fusion_of_the_workspace(small_rec, workspace, tmp_path):
     """COLMAP's fusion on the exported workspace gives lumimvs' cloud."""
     cap, rec = small_rec
@@ -159,7 +160,6 @@ def test_pycolmap_fusion_of_the_workspace(small_rec, workspace, tmp_path):
     assert agree > 0.9 * listed, (agree, listed)
 
 
-@pytest.mark.slow
 def test_pixel_centre_rule_against_pycolmap(small_rec, tmp_path):
     """Ground-truth depth maps (centre ray of each pixel at K^-1 (u, v, 1)) fused by COLMAP: with K
     unchanged the points lie on the surface; with COLMAP's sparse convention (cx, cy + 0.5) they do not."""

@@ -16,6 +16,8 @@ from lumimvs.export.idr import decode_normals_rnb, write_exr
 from lumimvs.export.source import cams_from_object
 from lumimvs.io.images import read_image
 
+pytestmark = pytest.mark.slow  # on the shared small reconstruction (small_rec)
+
 
 def _read_exr(path):
     OpenEXR = pytest.importorskip("OpenEXR")

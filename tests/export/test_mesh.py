@@ -54,6 +54,7 @@ def meshed(small_rec, tmp_path_factory):
     return cap, r
 
 
+@pytest.mark.slow
 def test_mesh_command(meshed, tmp_path, capsys):
     import shutil
 
@@ -73,6 +74,7 @@ def test_mesh_command(meshed, tmp_path, capsys):
     assert "points.ply: no such file" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_evaluate_takes_a_mesh(meshed, tmp_path, capsys):
     cap, r = meshed
     by_mesh = json.loads((r / "mesh_metrics.json").read_text())

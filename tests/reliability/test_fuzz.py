@@ -3,6 +3,8 @@
 import pytest
 from fuzz import LOADERS, fuzz
 
+pytestmark = pytest.mark.slow  # a thousand generated documents per loader
+
 
 @pytest.mark.parametrize("loader", LOADERS)
 def test_only_lumimvs_errors_escape(loader):

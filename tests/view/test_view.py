@@ -17,6 +17,8 @@ from lumimvs.cli import main  # noqa: E402
 from lumimvs.io.ply import read_ply  # noqa: E402
 from lumimvs.rig.turntable import rotation_z  # noqa: E402
 
+pytestmark = pytest.mark.slow  # on the shared small reconstruction (small_rec), evaluated and meshed
+
 
 def read_recording(path):
     """``{entity: [record batch, ...]}`` of the recording store, and the file's blueprint stores."""
