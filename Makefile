@@ -29,7 +29,7 @@ demo: $(STAMP)
 test: $(STAMP) $(MITSUBA)
 	$(BIN)/python -m pytest -q --durations=30
 
-# The edit-test loop: everything but the end-to-end runs marked slow.
+# The edit-test loop: everything but the runs marked slow.
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
