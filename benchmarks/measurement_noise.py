@@ -5,17 +5,22 @@ views 0 and V/2 (the views ``auto`` reads), their median, and what ``auto`` woul
 see where a capture of your own rig stands against the threshold. Numbers: docs/results.md,
 "24 views, and smoothing when the photos are noisy".
 
-    python benchmarks/measurement_noise.py CAPTURE [CAPTURE ...] [--json OUT.json]
+    python benchmarks/measurement_noise.py CAPTURE [CAPTURE ...]
+
+Prints a table and writes ``benchmarks/results/measurement_noise.json``.
 """
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 from pathlib import Path
 
-from lumimvs.capture.format import load_capture
-from lumimvs.features.smoothing import auto_blur
-from lumimvs.features.transform import view_mask
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import finish  # noqa: E402
+
+from lumimvs.capture.format import load_capture  # noqa: E402
+from lumimvs.features.smoothing import auto_blur  # noqa: E402
+from lumimvs.features.transform import view_mask  # noqa: E402
 
 
 def measure(root: Path) -> dict:
@@ -28,15 +33,13 @@ def measure(root: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("captures", nargs="+", type=Path)
-    ap.add_argument("--json", type=Path, default=Path("measurement_noise.json"), help="where to write the rows")
     args = ap.parse_args()
     rows = [measure(c) for c in args.captures]
     print("| capture | noise per view | median | auto |\n|---|---|---|---|")
     for r in rows:
         per = " / ".join(f"{x * 100:.2f} %" for x in r["per_view"])
         print(f"| {r['capture']} | {per} | {r['noise'] * 100:.2f} % | {r['sigma']:g} px |")
-    args.json.write_text(json.dumps(rows, indent=1))
-    print(f"wrote {args.json}")
+    finish("measurement_noise", {"captures": rows})
 
 
 if __name__ == "__main__":
