@@ -137,10 +137,14 @@ def adapt(capture_dir, rec_dir, recon_cfg, cfg: AdaptConfig, overwrite: bool = F
         rd = adir / f"round_{n}"
         prev_sha = read_model_card(resolve_model_dir(prev_model))["weights_sha256"]
         record_path = rd / "round.json"
-        round_from = {"source_points": str(src / "points.ply"), "model_sha256": prev_sha}
+        # the points' path is context (``identity_changes`` skips "path"): the folder may move
+        round_from = {"path": str(src / "points.ply"), "model_sha256": prev_sha}
         if record_path.exists():
             record = json.loads(record_path.read_text())
-            check_rerun(record_path, record.get("made_from"), round_from)
+            old_from = record.get("made_from")
+            if old_from and "source_points" in old_from:  # written before the key was "path"
+                old_from = {("path" if k == "source_points" else k): v for k, v in old_from.items()}
+            check_rerun(record_path, old_from, round_from)
             result.rounds.append(record)
             if not record["adapted"]:
                 result.warnings += record.get("warnings", [])

@@ -292,8 +292,10 @@ def run(cfg: FeatureConfig, capture_dir: str | Path, out_dir: str | Path, overwr
         old_from = old.get("made_from")
         if old_from is None and old.get("model_sha256", model_sha) != model_sha:  # an older record with weights
             old_from = {**made_from, "model_sha256": old["model_sha256"]}
+        # a model recorded by its weights' digest is the same model wherever its folder now lies
+        ignore = ("device", "batch") + (("model",) if model_sha is not None and old_from else ())
         check_rerun(done, old_from, made_from, same_model(old.get("config", {})), same_model(cfg.to_dict()),
-                    ("device", "batch"), later={"mask_saturated": False, "measurement_blur": 0.0}, legacy_path=(old.get("capture"), str(capture.root)))
+                    ignore, later={"mask_saturated": False, "measurement_blur": 0.0}, legacy_path=(old.get("capture"), str(capture.root)))
         for v in range(capture.num_views):  # a map deleted or cut short since: refuse rather than hand it on
             load_npy(fdir / f"{v:02d}.npy", ndim=3, mmap=True)
         return fdir

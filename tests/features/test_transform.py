@@ -215,3 +215,31 @@ def test_measurement_blur_option(text, want):
             MEASUREMENT_BLUR.convert(text, None, None)
     else:
         assert MEASUREMENT_BLUR.convert(text, None, None) == want
+
+
+def test_a_moved_model_folder_is_the_same_model(model_capture, tmp_path):
+    """The maps record the weights by digest: the same weights in another folder reuse them, other
+    weights under the old folder's name do not (adapted models: their photos' patterns stay)."""
+    import lumimvs.adapt  # noqa: F401 (registers adapted-features)
+
+    root, cap_dir = model_capture
+    base = load_model(root / "model")
+    card = {"rig_fingerprint": base.card["rig_fingerprint"],
+            "adaptation": {"base_model": {"weights_sha256": base.card["weights_sha256"]}}}
+
+    def adapted(shift, folder):
+        net = load_model(root / "model")
+        with torch.no_grad():
+            net.sensitive_mlp[0].bias.add_(shift)
+        save_model(net, folder, card, overwrite=True)
+        return FeatureConfig(method="adapted-features", model=str(folder))
+
+    model, moved = tmp_path / "model", tmp_path / "elsewhere"
+    fdir = run(adapted(0.1, model), cap_dir, tmp_path / "rec", progress=False)
+    before = (fdir / "config.json").read_bytes()
+    model.rename(moved)
+    assert run(FeatureConfig(method="adapted-features", model=str(moved)), cap_dir, tmp_path / "rec",
+               progress=False) == fdir
+    assert (fdir / "config.json").read_bytes() == before  # reused, not redone
+    with pytest.raises(LumimvsError, match="made from other inputs"):
+        run(adapted(0.2, model), cap_dir, tmp_path / "rec", progress=False)
