@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from lumimvs.errors import FormatError
+from lumimvs.errors import FormatError, LumimvsError
 
 BUILTIN_SCENES: dict[str, dict[str, Any]] = {
     # (a) glossy, uniform and textureless: ordinary MVS finds nothing to match
@@ -317,6 +317,8 @@ def load_scene(spec: str | Path | dict, working_volume: np.ndarray | None = None
         desc, source = copy.deepcopy(spec), "<scene>"
     elif str(spec) in BUILTIN_SCENES:
         desc, source = copy.deepcopy(BUILTIN_SCENES[str(spec)]), f"<built-in scene {spec}>"
+    elif not str(spec).strip():  # Path("") is ".", which would name the working directory
+        raise LumimvsError(f"empty scene name; use a built-in scene ({', '.join(BUILTIN_SCENES)}) or a scene JSON file")
     else:
         path = Path(spec)
         if not path.is_file():

@@ -221,3 +221,12 @@ def test_supersample_all_without_sub_pixel_rays_is_refused(tmp_path):
     with pytest.raises(Exception, match="supersample must be >= 1, and >= 2 with supersample_all"):
         run(SimulateConfig(**{**SMALL, "supersample": 1, "supersample_all": True}), tmp_path / "cap", progress=False)
     assert not (tmp_path / "cap").exists()
+
+
+@pytest.mark.parametrize("spec,match", [("", "empty scene name"), ("  ", "empty scene name"),
+                                        ("no-such-scene", "no-such-scene: no such scene file")])
+def test_a_missing_scene_is_named(spec, match):
+    from lumimvs.errors import LumimvsError
+
+    with pytest.raises(LumimvsError, match=match):
+        load_scene(spec)
