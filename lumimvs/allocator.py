@@ -6,10 +6,8 @@ the network's activations. glibc serves every block above its mmap threshold (12
 adaptive) with a fresh ``mmap`` and gives it back with ``munmap`` on free, so the next block starts
 on pages the kernel must fault in and zero again. On virtual machines whose host takes back the
 guest's free memory (Firecracker's balloon, DAMON reclaim, free page reporting) each of those
-faults goes to the host. Measured on the 2-core CI machine: touching a fresh 200 MB array took
-1.06-1.49 s (~150 MB/s), the same array again in the same process 0.04 s; a 6-view demo capture
-(``lumimvs simulate --views 6``) took 80 s with 28 s of system time, and 55 s with 4 s with the
-setting below.
+faults goes to the host (docs/results.md, "`lumimvs demo`": a capture's system time fell from 28
+to 4 s).
 
 ``keep_freed_memory`` raises the mmap threshold to 1 GiB and the trim threshold to 2 GiB, so large
 blocks come from the heap and freed ones are reused instead of returned. The price: the process

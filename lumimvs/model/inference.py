@@ -32,8 +32,8 @@ import torch
 from torch import nn
 
 DEFAULT_BATCH = 1024
-"""Rows per chunk: 1024 x 1024 floats = 4 MB per widest activation, in L2 + L3 (measured on the
-2-core Xeon of this project, one thread: 256-2048 within 5 % of each other, 16 K about 25 % slower)."""
+"""Rows per chunk: 1024 x 1024 floats = 4 MB per widest activation, which stays in cache
+(docs/results.md, "Feature inference")."""
 
 
 class _Chain:

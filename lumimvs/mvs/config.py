@@ -38,9 +38,8 @@ class PatchMatchConfig:
     """Half size of the matching window in pixels (COLMAP 5)."""
     window_step: int = bounded(2, click.IntRange(1, 16))
     """Step between window samples in pixels (lumimvs 2, COLMAP 1): every other row and column of
-    the window, as Gipuma (Galliani et al. 2015) samples it -- 36 instead of 121 samples at radius
-    5. Measured on the glossy-blob capture (256 x 188, 24 views, features): 2.4x faster, and
-    accuracy / completeness at 1 mm 74.7 / 24.4 % against 71.3 / 23.1 % with step 1."""
+    the window, as Gipuma samples it: 36 instead of 121 samples at radius 5, faster and no less
+    accurate (docs/results.md, "Window sampling")."""
     sigma_spatial: float = -1.0
     """Spatial sigma of the bilateral weights in pixels; <= 0 means ``window_radius`` (COLMAP -1)."""
     sigma_color: float = bounded(0.2, POSITIVE)
@@ -54,11 +53,8 @@ class PatchMatchConfig:
     view make the means themselves evidence -- photos under view-dependent highlights or another
     exposure do not. ``None``: ``lumimvs reconstruct`` picks 0.5 for learned features and 0 for
     photos (``pipeline.resolve_patchmatch``); here None means 0. The filter's ``filter_min_ncc``
-    test applies to the sum. Measured on the glossy-blob capture (512 x 375, 24 views, 6 sources,
-    learned features), accuracy / completeness at 1 mm: 0 (NCC only) 77.8 / 74.0 %, 0.06 85.5 /
-    77.1 %, 0.12 86.5 / 84.2 %, 0.24 90.5 / 87.0 %, 0.48 94.3 / 88.9 %, 0.96 89.0 / 85.4 %, 2.0
-    81.5 / 78.6 % (the values up to 0.48 were run as absolute sigmas, converted with the views'
-    RMS of 2.45-2.63)."""
+    test applies to the sum. The sweep that chose 0.5: docs/results.md, "The cost for learned
+    features, and the source views"."""
     min_triangulation_angle: float = bounded(1.0, ANGLE)
     """Degrees; sources with a smaller triangulation angle at the hypothesis point get the max cost."""
     incident_angle_sigma: float = 0.9
@@ -69,12 +65,8 @@ class PatchMatchConfig:
     """Run a geometric-consistency pass after the photometric pass (COLMAP True)."""
     geom_num_iterations: int | None = bounded(None, ITERATIONS)
     """Iterations of the geometric pass, which starts from the photometric maps; None:
-    ``num_iterations`` (COLMAP). Fewer trade completeness for time. Measured from the same
-    photometric maps (512 x 375, 24 views), accuracy / completeness at 1 mm with 5 and 2: learned
-    features on glossy-blob 94.3 / 88.7 % and 94.9 / 88.3 % (1: 94.7 / 88.0 %), on concave-bowl
-    90.2 / 52.8 and 92.1 / 52.4 %, on brushed-torus 39.4 / 22.0 and 39.0 / 19.7 %, glossy-blob
-    with 5 % measurement noise 94.2 / 85.2 and 94.8 / 84.0 %; fullon 16.2 / 4.3 and 14.8 / 3.5 %,
-    albedo-normal 30.1 / 13.8 and 29.8 / 12.9 %. 2 iterations take 0.4 x the time of 5."""
+    ``num_iterations`` (COLMAP). Fewer trade completeness for time (docs/results.md, "`lumimvs
+    demo`")."""
     geom_consistency_regularizer: float = bounded(0.3, NON_NEGATIVE)
     """Weight of the forward-backward reprojection error (pixels) in the geometric cost (COLMAP 0.3)."""
     geom_consistency_max_cost: float = bounded(3.0, NON_NEGATIVE)
@@ -92,26 +84,22 @@ class PatchMatchConfig:
     num_source_views: int = bounded(6, click.IntRange(1, MAX_VIEWS - 1))
     """Source views per reference view: the nearest by optical-axis angle (lumimvs). On a 24-view
     turntable 6 reach +-45 deg: the wider baselines give more depth precision per pixel of matching
-    error. Measured on the glossy-blob capture (512 x 375, learned features, NCC only): accuracy /
-    completeness at 1 mm 76.0 / 61.5 % with 4 sources (top 2), 77.8 / 74.0 % with 6 (top 3)."""
+    error (docs/results.md, "The cost for learned features, and the source views")."""
     top_k_views: int = bounded(3, POSITIVE_INT)
     """Multi-view cost = mean of the k best per-source costs (lumimvs; replaces view selection).
-    Measured with learned features at 6 sources (docs/results.md), accuracy / completeness at 1
-    mm: the best 3 give 95.9 / 90.4 % on the glossy blob, 90.2 / 49.4 % on the concave bowl and
-    45.6 / 21.7 % on the brushed torus; all 6 give 93.5 / 72.9, 74.2 / 31.1 and 59.9 / 38.0 %."""
+    The best 3 of 6 against all 6, per scene: docs/results.md, "Which sources make the cost, per
+    scene"."""
     view_selection: str = bounded("hypothesis", click.Choice(["hypothesis", "pixel"]))
     """Whose k best sources make the mean: ``"hypothesis"`` -- each hypothesis its own (lumimvs'
     first rule); ``"pixel"`` -- those of the pixel's current hypothesis, shared by every
     hypothesis the pixel tries in a half-pass (COLMAP's view selection is per pixel, too), so that
-    a wrong depth cannot pick the k sources where it happens to match. Measured on the brushed
-    torus (learned features, 6 sources, best 3; docs/results.md): accuracy / completeness at 1 mm
-    45.5 / 16.9 % per pixel against 45.6 / 21.7 % per hypothesis, so the default stays."""
+    a wrong depth cannot pick the k sources where it happens to match. Per pixel was worse on the
+    brushed torus, so the default stays (docs/results.md, "Which sources make the cost, per scene")."""
     cost_truncation: float | None = bounded(None, POSITIVE)
     """Each source's photometric cost is clamped at this before the top-k mean (lumimvs; ``None``:
     no clamp, i.e. the maximum cost 2). A clamped source (occluded, or seen at a grazing angle)
-    costs every hypothesis the same, so it no longer pulls the mean of all sources. Measured with
-    the mean of all 6 sources, clamped at 0.6: between the best 3 and the unclamped mean of 6 on
-    the torus, below the best 3 on the blob and the bowl (docs/results.md)."""
+    costs every hypothesis the same, so it no longer pulls the mean of all sources. Not better
+    than the best 3 (docs/results.md, "Which sources make the cost, per scene")."""
     propagation_distances: tuple[int, ...] = bounded((1, 5), POSITIVE_INT)
     """Odd pixel distances of the up/down/left/right propagation neighbours (lumimvs; Gipuma's pattern)."""
     depth_perturbation: float = bounded(0.1, NON_NEGATIVE)

@@ -54,10 +54,8 @@ class FusionConfig:
     max_reproj_error: float = 0.5
     """Pixels (lumimvs 0.5, COLMAP 2). A cluster takes the pixels within this radius of the reference
     projection in every view, so the fused cloud is about that much sparser than a depth map; COLMAP's
-    2 px suits full-resolution photos. Fusing the ground-truth depth maps of the glossy-blob capture
-    at 512 x 375 (0.6 mm per pixel), the cloud covers 81 % of the surface at 1 mm with COLMAP's
-    2 px / 5 pixels and 97 % with 0.5 px / 3; on the learned features' depth maps the F-score at
-    1 mm rises from 0.58 to 0.68 (accuracy 72 -> 76 %, completeness 48 -> 62 %)."""
+    2 px suits full-resolution photos, 0.5 px the demo's 512 x 375 (docs/results.md, "Fusion density,
+    and lumimvs' fusion defaults")."""
     max_depth_error: float = 0.01
     """Relative depth error (COLMAP 0.01)."""
     max_normal_error: float = 10.0
