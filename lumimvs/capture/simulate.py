@@ -247,7 +247,7 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
         rig = Rig(rig.leds, rig.camera, Turntable.uniform(cfg.views), rig.working_volume, rig.radiometric_scale, rig.name)
     if cfg.file_type == "png" and cfg.bit_depth not in (8, 16):
         raise LumimvsError(f"unsupported photo type {cfg.file_type} / {cfg.bit_depth}-bit (png 8/16 or tiff)")
-    if cfg.supersample < 1 or (cfg.supersample_all and cfg.supersample < 2):
+    if cfg.supersample_all and cfg.supersample < 2:  # supersample >= 1: check_bounds
         raise LumimvsError(f"supersample must be >= 1, and >= 2 with supersample_all (got {cfg.supersample}): "
                            "one ray per pixel has nothing to average")
     scene = load_scene(cfg.scene, rig.working_volume)
