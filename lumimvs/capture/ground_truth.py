@@ -48,6 +48,9 @@ def _write_ply_points(path: Path, pts: np.ndarray) -> None:
 def write_surface_ground_truth(scene: Scene, rig: Rig, gt: Path) -> None:
     """``gt/mesh.ply`` and ``gt/samples.ply`` (samples about half a pixel footprint apart, at least
     0.2 mm), from the depth maps already in ``gt/views/NN/depth.npy``."""
+    # trimesh writes vertex normals only once something has computed them (rendering does, a
+    # resumed capture with every view done does not): compute them, so the file never depends on that
+    scene.mesh.vertex_normals  # noqa: B018
     with atomic_path(gt / "mesh.ply") as tmp:
         scene.mesh.export(tmp, file_type="ply")
     depths = {v: np.load(gt / "views" / f"{v:02d}" / "depth.npy") for v in range(rig.turntable.num_views)}

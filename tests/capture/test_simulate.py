@@ -230,3 +230,18 @@ def test_a_missing_scene_is_named(spec, match):
 
     with pytest.raises(LumimvsError, match=match):
         load_scene(spec)
+
+
+def test_ground_truth_files_do_not_depend_on_what_ran_before(small_capture, tmp_path):
+    """A capture resumed with every view done writes its ground truth without rendering first: the
+    same bytes as the capture that rendered (trimesh writes normals only once they are computed)."""
+    import shutil
+
+    from lumimvs.capture.ground_truth import write_surface_ground_truth
+
+    cap = load_capture(small_capture)
+    gt = tmp_path / "gt"
+    shutil.copytree(small_capture / "gt" / "views", gt / "views")
+    write_surface_ground_truth(load_scene("glossy-blob", cap.rig.working_volume), cap.rig, gt)
+    for name in ("mesh.ply", "samples.ply"):
+        assert (gt / name).read_bytes() == (small_capture / "gt" / name).read_bytes(), name
