@@ -136,8 +136,10 @@ def bsdf_for_material(desc: dict, source: str = "material") -> dict:
     ``uniform`` isotropic GGX (``f = rho_d / pi + rho_s D F G / (4 cos_i cos_o)``, Schlick F0 = 0.04):
     the even mix (``blendbsdf``, weight 0.5) of ``diffuse`` with reflectance ``2 rho_d`` and
     ``roughconductor`` (GGX, ``alpha``, ``specular_reflectance = 2 rho_s``, eta = 1.5, k = 0: the
-    exact dielectric Fresnel of index 1.5 in place of Schlick's). Anisotropic (``alpha_x != alpha_y``,
-    needs tangents Mitsuba does not get here) and spatially varying materials are refused.
+    exact dielectric Fresnel of index 1.5 in place of Schlick's). With a ``coat_ior``, Mitsuba's
+    ``roughplastic`` (GGX, linear), the same material (``tests/render/test_coat.py``). Anisotropic
+    (``alpha_x != alpha_y``, needs tangents Mitsuba does not get here) and spatially varying
+    materials are refused.
     """
     kind = desc.get("type")
     if kind != "uniform":
@@ -149,6 +151,10 @@ def bsdf_for_material(desc: dict, source: str = "material") -> dict:
         raise LumimvsError(f"--renderer mitsuba: {source}: anisotropic roughness (alpha_x {ax:g} != alpha_y {ay:g}) "
                            "cannot be mapped (Mitsuba's frame would need the tangent field as UVs)")
     rho_d, rho_s = np.asarray(desc["rho_d"], float) * np.ones(3), float(desc["rho_s"])
+    if desc.get("coat_ior") is not None:
+        return {"type": "roughplastic", "distribution": "ggx", "alpha": ax, "int_ior": float(desc["coat_ior"]),
+                "ext_ior": 1.0, "nonlinear": False, "diffuse_reflectance": {"type": "rgb", "value": _rgb(rho_d)},
+                "specular_reflectance": {"type": "rgb", "value": _rgb(rho_s)}}
     diffuse = {"type": "diffuse", "reflectance": {"type": "rgb", "value": _rgb(2 * rho_d)}}
     spec = {"type": "roughconductor", "distribution": "ggx", "alpha": ax, "eta": 1.5, "k": 0.0,
             "specular_reflectance": {"type": "rgb", "value": _rgb(2 * rho_s)}}

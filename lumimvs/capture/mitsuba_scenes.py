@@ -3,9 +3,9 @@
 Shapes and placements unlike the built-in ones. ``glossy`` maps our GGX material onto Mitsuba's
 BSDFs (``mitsuba_render.bsdf_for_material``); the others carry Mitsuba's own BSDF families in
 ``mitsuba_bsdf`` (a rough aluminium conductor with its measured complex index, a rough plastic: a
-GGX dielectric coat over a diffuse base with internal reflections), which our GGX cannot
-represent: their ``material`` is a rough GGX stand-in so that our renderer can photograph them
-too, not an equivalent.
+GGX dielectric coat over a diffuse base with internal reflections). The conductor's ``material``
+is a rough GGX stand-in so that our renderer can photograph it too, not an equivalent; the
+plastic's is the same material in our terms (a ``coat_ior``, ``lumimvs.render.coat``).
 """
 
 MITSUBA_SCENES = {
@@ -29,7 +29,8 @@ MITSUBA_SCENES = {
         "name": "mitsuba-plastic-egg",
         "shape": {"type": "ellipsoid", "radii": [40, 46, 52]},
         "size": 110, "center": [0, 0, 45],
-        "material": {"type": "uniform", "rho_d": [0.4, 0.26, 0.13], "rho_s": 1.0, "alpha_x": 0.08, "alpha_y": 0.08},
+        "material": {"type": "uniform", "rho_d": [0.5, 0.32, 0.16], "rho_s": 1.0, "alpha_x": 0.08, "alpha_y": 0.08,
+                     "coat_ior": 1.5},
         "mitsuba_bsdf": {"type": "roughplastic", "distribution": "ggx", "alpha": 0.08, "int_ior": 1.5,
                          "diffuse_reflectance": {"type": "rgb", "value": [0.5, 0.32, 0.16]}},
     },

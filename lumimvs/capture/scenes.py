@@ -22,7 +22,8 @@ Materials are fields over the object's surface that give, per point, ``rho_d`` (
 * ``{"type": "texture", "image": "albedo.png", "rho_s": ..., "alpha_x": ..., "alpha_y": ...}`` —
   ``rho_d`` from an sRGB 8-bit texture through the mesh's UV coordinates.
 
-Any material may carry ``"tangent": {"type": "azimuthal"}`` (brushed around the object's z axis,
+Any material may carry ``"coat_ior": eta`` (a plastic: a rough dielectric coat of that index over
+the diffuse base, ``lumimvs.render.coat``) and ``"tangent": {"type": "azimuthal"}`` (brushed around the object's z axis,
 the default) or ``{"type": "direction", "vector": [x, y, z]}``; the tangent is projected into the
 surface's tangent plane.
 """
@@ -158,6 +159,16 @@ class SurfaceMaterial:
     alpha_x: np.ndarray  # (P,)
     alpha_y: np.ndarray  # (P,)
     tangent: np.ndarray  # (P, 3), unit, orthogonal to the normal
+    coat_ior: np.ndarray | None = None  # (P,), 0 where uncoated; None: no coat anywhere
+
+    def fresnel(self, sl=slice(None)):
+        """The ``Fresnel`` of the points ``sl`` (``None`` without coats: the paper's Schlick)."""
+        if self.coat_ior is None:
+            return None
+        from lumimvs.render.fresnel import Fresnel
+
+        eta = self.coat_ior[sl]
+        return Fresnel(np.full(len(eta), 0.04), eta, np.zeros(len(eta)), eta > 0)
 
 
 def _num(d, key, source, where, default=None):
@@ -192,6 +203,13 @@ class Material:
             raise FormatError(source, where, "expected an object")
         self.desc, self.source, self.where, self.base_dir = desc, source, where, base_dir
         self.kind = desc.get("type")
+        self.coat = None
+        if desc.get("coat_ior") is not None:
+            from lumimvs.render.coat import ETA_GRID
+
+            self.coat = float(_num(desc, "coat_ior", source, where))
+            if not ETA_GRID[0] <= self.coat <= ETA_GRID[-1]:
+                raise FormatError(source, f"{where}.coat_ior", f"must lie in [{ETA_GRID[0]:g}, {ETA_GRID[-1]:g}], got {self.coat:g}")
         if self.kind == "uniform":
             self.rho_d = _num(desc, "rho_d", source, where) * np.ones(3)
             self.rho_s = float(_num(desc, "rho_s", source, where))
@@ -249,6 +267,12 @@ class Material:
 
     def evaluate(self, points: np.ndarray, normals: np.ndarray, uv: np.ndarray | None = None) -> SurfaceMaterial:
         """Material at object-frame ``points (P, 3)`` with unit ``normals (P, 3)``."""
+        mat = self._evaluate(points, normals, uv)
+        if self.coat is not None:
+            mat.coat_ior = np.full(len(points), self.coat)
+        return mat
+
+    def _evaluate(self, points, normals, uv) -> SurfaceMaterial:
         P = len(points)
         tangent = _tangents(points, normals, self.desc.get("tangent"))
         if self.kind == "uniform":
@@ -268,6 +292,9 @@ class Material:
                     m = mat.evaluate(points[sel], normals[sel], None if uv is None else uv[sel])
                     for f in ("rho_d", "rho_s", "alpha_x", "alpha_y", "tangent"):
                         getattr(out, f)[sel] = getattr(m, f)
+                    if m.coat_ior is not None:
+                        out.coat_ior = np.zeros(P) if out.coat_ior is None else out.coat_ior
+                        out.coat_ior[sel] = m.coat_ior
             return out
         # texture
         if uv is None:

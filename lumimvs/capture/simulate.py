@@ -186,7 +186,7 @@ def _shade(scene: Scene, rig: Rig, theta: float, W_photos: np.ndarray, cfg: Simu
                             mat.alpha_x[sl], mat.alpha_y[sl])
         vis = shadow_visibility(scene, s_pt[sl], geo_n[sl], targets) if cfg.shadows else None  # (n, cells)
         ds = render_diffuse_specular(pts, rig, theta, visibility=vis, visibility_cells=cell if cfg.shadows else None,
-                                     out=buf[:len(pts)])                                  # (n, 2, L)
+                                     out=buf[:len(pts)], fresnel=mat.fresnel(sl))          # (n, 2, L)
         prod = (ds.reshape(-1, rig.n_leds) @ W_photos).reshape(len(pts), 2, n_ph)
         kd = (mat.rho_d[sl] / np.pi).astype(np.float32)                  # (n, 3)
         ph = kd[:, :, None] * prod[:, None, 0] + prod[:, None, 1]         # (n, 3, n_ph)

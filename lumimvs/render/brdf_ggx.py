@@ -13,16 +13,19 @@ import numpy as np
 from lumimvs.render import kernels
 from lumimvs.render.brdf import Brdf, register_brdf
 from lumimvs.render.fresnel import Fresnel, metal_channels, normal_reflectance
+from lumimvs.render.coat import N_COS, coat_rows
 from lumimvs.render.ggx import ggx_brdf
 
 FRESNEL_PARAMS = ("f0", "eta", "k")
-"""The ``Fresnel`` fields, passed to ``eval`` only for points that have one."""
+"""The ``Fresnel`` fields, passed to ``eval`` only for points that have one, with the coat's
+``coat_rows``, ``coat_scale`` (0: no coat)."""
 
 
 @register_brdf
 class Ggx(Brdf):
     """Anisotropic GGX plus Lambert: ``rho_s``, roughness ``alpha_x`` along the tangent and
-    ``alpha_y`` along the bitangent, and optionally a ``Fresnel`` (default Schlick at 0.04)."""
+    ``alpha_y`` along the bitangent, and optionally a ``Fresnel`` (default Schlick at 0.04), which
+    may put a dielectric coat over the diffuse base."""
 
     name = "ggx"
     params = ("rho_s", "alpha_x", "alpha_y")
@@ -31,6 +34,8 @@ class Ggx(Brdf):
 
     def eval(self, wi, wo, params):
         fres = {f: params[f] for f in FRESNEL_PARAMS if f in params}
+        if "coat_scale" in params:
+            fres["coat"] = (params["coat_rows"], params["coat_scale"])
         return ggx_brdf(wi, wo, params["rho_d"], params["rho_s"], params["alpha_x"], params["alpha_y"], **fres)
 
     def point_params(self, points, fresnel=None):
@@ -39,16 +44,24 @@ class Ggx(Brdf):
             if len(fresnel) != len(points):
                 raise ValueError(f"fresnel has {len(fresnel)} points, the points {len(points)}")
             out.update((f, getattr(fresnel, f)) for f in FRESNEL_PARAMS)
+            out["coat_rows"], out["coat_scale"] = np.zeros((len(points), N_COS)), np.zeros(len(points))
+            c = np.flatnonzero(fresnel.coat)
+            if len(c):
+                alpha = np.sqrt(np.asarray(points.alpha_x)[c] * np.asarray(points.alpha_y)[c])
+                out["coat_rows"][c], out["coat_scale"][c] = coat_rows(alpha, fresnel.eta[c])
         return out
 
     def kernel_params(self, points, fresnel=None):
-        """``(rho_s, alpha_x, alpha_y, f0 (P,), ior (P, 2))``, ``f0`` and ``ior`` empty without a Fresnel."""
+        """``(rho_s, alpha_x, alpha_y, f0 (P,), ior (P, 3), rows (P, N_COS))``, ``ior`` a point's
+        ``(eta, k, coat_scale)`` and ``rows`` its coat's transmittance; ``f0``, ``ior`` and ``rows``
+        empty without a Fresnel."""
         f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
         cols = self.point_params(points, fresnel)
         own = tuple(f32(cols[p]) for p in self.params)
         if fresnel is None:
-            return (*own, np.zeros(0, np.float32), np.zeros((0, 2), np.float32))
-        return (*own, f32(cols["f0"]), f32(np.stack([cols["eta"], cols["k"]], -1)))
+            return (*own, np.zeros(0, np.float32), np.zeros((0, 3), np.float32), np.zeros((0, N_COS), np.float32))
+        return (*own, f32(cols["f0"]), f32(np.stack([cols["eta"], cols["k"], cols["coat_scale"]], -1)),
+                f32(cols["coat_rows"]))
 
     def kernel(self):
         return kernels.lumitexel_kernel  # the module's instance: compiled from the same functions, cached on disk
@@ -73,7 +86,7 @@ class Ggx(Brdf):
             for col, (lo_a, hi_a) in enumerate((cfg.metal_alpha_x_range, cfg.metal_alpha_y_range)):
                 alpha[m, col] = np.exp(rng.uniform(np.log(lo_a), np.log(hi_a), size=len(m)))
         fresnel = None
-        if cfg.conductor_share > 0 or cfg.exact_dielectric_share > 0:
+        if cfg.conductor_share > 0 or cfg.exact_dielectric_share > 0 or cfg.coat_share > 0:
             fresnel = draw_fresnel(rng, cfg, rho_d, rho_s, alpha)
         return {"rho_d": rho_d, "rho_s": rho_s, "alpha_x": alpha[:, 0], "alpha_y": alpha[:, 1]}, fresnel
 
@@ -81,7 +94,7 @@ class Ggx(Brdf):
 def draw_fresnel(rng: np.random.Generator, cfg, rho_d, rho_s, alpha) -> Fresnel:
     """The Fresnel options of ``cfg`` (a ``SamplingConfig``): redraw a share of the materials
     ``rho_d, rho_s (k,)``, ``alpha (k, 2)`` as conductors (in place), give a share of the others an
-    exact dielectric."""
+    exact dielectric, and a share of those not conductors a dielectric coat."""
     if cfg.conductor_fresnel not in ("exact", "schlick"):
         raise ValueError(f"conductor_fresnel must be 'exact' or 'schlick', got {cfg.conductor_fresnel!r}")
     k = len(rho_d)
@@ -100,4 +113,8 @@ def draw_fresnel(rng: np.random.Generator, cfg, rho_d, rho_s, alpha) -> Fresnel:
         alpha[c] = np.exp(rng.uniform(lo_a, hi_a, size=(len(c), 2)))
     d = np.flatnonzero(~metal & (rng.random(k) < cfg.exact_dielectric_share))
     fresnel.eta[d] = rng.uniform(*cfg.dielectric_ior_range, size=len(d))
+    if cfg.coat_share > 0:  # drawn last, and only when on: the other options keep their streams
+        p = np.flatnonzero(~metal & (rng.random(k) < cfg.coat_share))
+        fresnel.eta[p] = rng.uniform(*cfg.dielectric_ior_range, size=len(p))
+        fresnel.coat[p] = True
     return fresnel

@@ -3,7 +3,8 @@
 The paper's generator gives every point Schlick's approximation at ``F0 = 0.04`` (a dielectric).
 ``Fresnel`` gives each point its own: Schlick's with any ``F0``, or the exact unpolarised
 reflectance of a complex index of refraction ``eta + i k`` (a dielectric when ``k = 0``, a conductor
-otherwise). The formulas are ``lumimvs.render.ggx``'s; ``lumimvs.render.kernels`` fuses them, and the
+otherwise); a coated point (a plastic) also sends its diffuse light through a dielectric coat of
+index ``eta``. The formulas are ``lumimvs.render.ggx``'s; ``lumimvs.render.kernels`` fuses them, and the
 GGX entry of ``lumimvs.render.brdf`` passes them on. The
 sampler's conductor and exact-dielectric options draw them (``docs/results.md``, "Conductors and
 Fresnel in the generator").
@@ -11,7 +12,7 @@ Fresnel in the generator").
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -56,11 +57,20 @@ class Fresnel:
         f0: ``(P,)`` Schlick's reflectance at normal incidence (read where ``eta == 0``).
         eta: ``(P,)`` real part of the complex IOR, 0 for Schlick's approximation.
         k: ``(P,)`` imaginary part (extinction; 0 for a dielectric).
+        coat: ``(P,)`` bool, a dielectric coat of index ``eta`` (``k = 0``) over the diffuse base
+            (``lumimvs.render.ggx.coat_diffuse``); ``None``: no point has one.
     """
 
     f0: np.ndarray
     eta: np.ndarray
     k: np.ndarray
+    coat: np.ndarray = field(default=None)
+
+    def __post_init__(self):
+        self.coat = np.zeros(len(self.f0), bool) if self.coat is None else np.asarray(self.coat, bool)
+        bad = self.coat & ((self.eta <= 0) | (self.k != 0))
+        if bad.any():
+            raise ValueError(f"{int(bad.sum())} coated points without a dielectric index (eta > 0, k = 0)")
 
     @classmethod
     def schlick(cls, f0) -> Fresnel:
@@ -76,6 +86,13 @@ class Fresnel:
         return cls(np.full_like(eta, F0_DIELECTRIC), eta, k)
 
     @classmethod
+    def coated(cls, eta) -> Fresnel:
+        """Plastics: a dielectric coat of index ``eta``, its exact Fresnel on the specular term."""
+        fr = cls.exact(eta)
+        fr.coat[:] = True
+        return fr
+
+    @classmethod
     def default(cls, n: int) -> Fresnel:
         """The paper's: Schlick at ``F0 = 0.04`` for ``n`` points."""
         return cls.schlick(np.full(n, F0_DIELECTRIC))
@@ -84,8 +101,8 @@ class Fresnel:
         return len(self.f0)
 
     def take(self, idx) -> Fresnel:
-        return Fresnel(self.f0[idx], self.eta[idx], self.k[idx])
+        return Fresnel(self.f0[idx], self.eta[idx], self.k[idx], self.coat[idx])
 
     @staticmethod
     def concat(parts: list[Fresnel]) -> Fresnel:
-        return Fresnel(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("f0", "eta", "k")))
+        return Fresnel(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("f0", "eta", "k", "coat")))

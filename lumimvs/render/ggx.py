@@ -8,7 +8,9 @@ Directions are unit vectors ``(..., 3)`` in the local shading frame (tangent, bi
 with the anisotropic GGX distribution D, Schlick's Fresnel with F0 = 0.04 and the separable
 Smith masking-shadowing G = G1(w_i) G1(w_o); zero where ``cos_i <= 0`` or ``cos_o <= 0``.
 Optionally F is per point (``fresnel_reflectance``): Schlick's with another F0, or the exact
-reflectance of a dielectric or a conductor (``lumimvs.render.fresnel``).
+reflectance of a dielectric or a conductor (``lumimvs.render.fresnel``). A coated point (a
+plastic: a rough dielectric coat of index ``eta`` over its diffuse base) sends its diffuse light
+through the coat twice (``lumimvs.render.coat``).
 These functions are the readable definition; ``lumimvs.render.kernels`` fuses the same algebra.
 """
 
@@ -117,11 +119,13 @@ def fresnel_reflectance(cos_d, f0=F0_DIELECTRIC, eta=None, k=None):
     return _where(eta > 0, fresnel_conductor(cos_d, safe, k), schlick)
 
 
-def ggx_brdf(wi, wo, rho_d, rho_s, alpha_x, alpha_y, f0=F0_DIELECTRIC, eta=None, k=None):
+def ggx_brdf(wi, wo, rho_d, rho_s, alpha_x, alpha_y, f0=F0_DIELECTRIC, eta=None, k=None, coat=None):
     """The BRDF ``f(w_i, w_o)`` (1/sr) for local unit directions ``wi, wo (..., 3)``.
 
     Material parameters broadcast against ``wi[..., 0]``; ``f0, eta, k``: the Fresnel of
-    ``fresnel_reflectance`` (default Schlick at ``F0 = 0.04``, the paper's).
+    ``fresnel_reflectance`` (default Schlick at ``F0 = 0.04``, the paper's); ``coat``: per point
+    the pair ``(rows, scale)`` of ``lumimvs.render.coat.coat_rows`` (scale 0: no coat), ``None``
+    where no point has one.
     """
     cos_i, cos_o = wi[..., 2], wo[..., 2]
     h = wi + wo
@@ -129,5 +133,10 @@ def ggx_brdf(wi, wo, rho_d, rho_s, alpha_x, alpha_y, f0=F0_DIELECTRIC, eta=None,
     cos_d = (wi * h).sum(-1)
     fres = fresnel_reflectance(cos_d, f0, eta, k)
     spec = ggx_ndf(h, alpha_x, alpha_y) * fres * smith_g1(wi, alpha_x, alpha_y) * smith_g1(wo, alpha_x, alpha_y)
-    f = rho_d / math.pi + rho_s * spec / (4.0 * cos_i * cos_o)
+    diffuse = rho_d / math.pi
+    if coat is not None:
+        from lumimvs.render.coat import coat_diffuse
+
+        diffuse = diffuse * coat_diffuse(cos_i, cos_o, *coat)
+    f = diffuse + rho_s * spec / (4.0 * cos_i * cos_o)
     return _zero_unless((cos_i > 0) & (cos_o > 0), f)

@@ -15,7 +15,8 @@ GGX's functions are here (``ggx_point``, ``ggx_lobe``, ``ggx_post``): the algebr
 F is Schlick's with a per-point F0; a point with an exact Fresnel (a complex IOR,
 ``lumimvs.render.fresnel``) is rendered with F0 = 1 (Schlick's is then exactly 1) and its
 specular terms multiplied by the exact F in a second pass, so the first pass stays the one
-vectorised loop per emission profile.
+vectorised loop per emission profile. The second pass also gives a coated point's diffuse term
+its coat's transmittance (``lumimvs.render.ggx.coat_diffuse``).
 """
 
 from __future__ import annotations
@@ -83,7 +84,8 @@ def ggx_load(prm, p):
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
 def ggx_point(prm, p, ld, uo, vo, co, one, zero):
     """GGX's per-point state from ``prm = (rho_s, alpha_x, alpha_y, f0, ior)`` (``f0`` ``(0,)`` for
-    the paper's 0.04, ``ior (P, 2)`` complex IORs ``(eta, k)`` where ``eta > 0``, or ``(0, 2)``),
+    the paper's 0.04, ``ior (P, 3)`` complex IORs ``(eta, k)`` where ``eta > 0`` and the coat's
+    scale (0: none), or ``(0, 3)``; ``prm[5]`` the coats' transmittance rows),
     its roughness ``ld`` and the local view direction; first whether the exact-Fresnel second pass
     runs (then F0 = 1)."""
     rho_s, f0_, ior = prm[0], prm[3], prm[4]
@@ -128,14 +130,19 @@ def fresnel_exact(c, eta, k):
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
 def ggx_post_load(prm, p):
-    """The complex IOR ``(eta, k)`` of a point with an exact Fresnel, for its second pass."""
-    return prm[4][p, 0], prm[4][p, 1]
+    """The complex IOR ``(eta, k)``, the coat's scale and transmittance row of a point with an
+    exact Fresnel, for its second pass."""
+    return prm[4][p, 0], prm[4][p, 1], prm[4][p, 2], prm[5][p]
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
-def ggx_post(st, pl, cos_d):
-    """The second pass of a point with an exact Fresnel: the factor of its specular term."""
-    return fresnel_exact(cos_d, pl[0], pl[1])
+def ggx_post(st, pl, cos_i, co, cos_d):
+    """The second pass of a point with an exact Fresnel: the factors of its specular term and,
+    coated, of its diffuse term (the coat's transmittance in and out, ``lumimvs.render.coat``)."""
+    fd = np.float32(1.0)
+    if pl[2] > np.float32(0.0):
+        fd = pl[2] * _table(math.sqrt(cos_i), pl[3]) * _table(math.sqrt(co), pl[3])
+    return fresnel_exact(cos_d, pl[0], pl[1]), fd
 
 
 @nb.njit(inline="always")
@@ -145,9 +152,9 @@ def reads_nothing(prm, p):
 
 
 @nb.njit(inline="always")
-def unit_factor(st, pl, cos_d):
+def unit_factor(st, pl, cos_i, co, cos_d):
     """The ``post`` of a BRDF without a second pass."""
-    return np.float32(1.0)
+    return np.float32(1.0), np.float32(1.0)
 
 
 def _lumitexel_template(pos, nrm, tan, rho_d, prm, cam, lx, ly, lz, lnx, lny, lnz, le, psi_mode, exponent, table,
@@ -208,7 +215,9 @@ def _lumitexel_template(pos, nrm, tan, rho_d, prm, cam, lx, ly, lz, lnx, lny, ln
             pl = brdf_post_load(prm, p)  # noqa: F821
             for l in range(n_led):
                 _, _, _, ui, vi, ci, _ = _to_led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, lx, ly, lz)
-                spe[l] *= brdf_post(st, pl, _half(ui, vi, ci, uo, vo, co)[3])  # noqa: F821
+                fs, fd = brdf_post(st, pl, max(ci, zero), co, _half(ui, vi, ci, uo, vo, co)[3])  # noqa: F821
+                spe[l] *= fs
+                dif[l] *= fd
         if split:
             for l in range(n_led):
                 w = one if vis.shape[0] == 0 else vis[p, l if vis_cell.shape[0] == 0 else vis_cell[l]]
@@ -235,8 +244,9 @@ def make_lumitexel_kernel(load, point, lobe, post_load, post, name: str, cache: 
       analysis fails on a nested one). ``one`` and ``zero`` are the kernel's float32 1 and 0;
     * ``lobe(state, ui, vi, ci, cos_i, hu, hv, hc, cos_d) -> f_s cos_i``: its non-Lambertian term
       per LED (local light direction, ``cos_i = max(ci, 0)``, half vector, ``cos_d = w_i . h``);
-    * ``post_load(prm, p) -> pl`` and ``post(state, pl, cos_d)``: a factor of that term, applied
-      in a second loop where asked (``reads_nothing`` and ``unit_factor`` for none).
+    * ``post_load(prm, p) -> pl`` and ``post(state, pl, cos_i, cos_o, cos_d) -> (f_s, f_d)``:
+      factors of that term and of the Lambertian one, applied in a second loop where asked
+      (``reads_nothing`` and ``unit_factor`` for none).
 
     GGX's split into these hooks keeps each of its loads and constants where its hand-fused
     kernel had them, as fast-math reassociation follows the order of the loads: its kernel makes

@@ -142,6 +142,12 @@ class SamplingConfig:
     Fresnel of IOR 1.5 has that F0 but rises later and more steeply towards grazing)."""
     dielectric_ior_range: tuple[float, float] = (1.3, 1.8)
     """IOR range of the exact dielectrics (F0 0.017-0.082)."""
+    coat_share: float = 0.0
+    """Share of the points that are not conductors drawn as plastics (0 = none, the paper's
+    generator): a rough dielectric coat, of the point's roughness and an IOR uniform in
+    ``dielectric_ior_range``, over its diffuse base, whose light then passes the coat in and out
+    (``lumimvs.render.coat``); the specular term takes the coat's exact Fresnel. Mitsuba's
+    ``roughplastic`` is this material."""
 
 
 @dataclass

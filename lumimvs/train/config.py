@@ -28,7 +28,8 @@ PHASE_SHARES = {"sensitive": 0.2, "insensitive": 0.2, "joint": 0.6}
 LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_angle": None, "cluster_size": 1,
                 "cluster_radius": 3.0, "sensor_noise": None, "led_gain_sigma": 0.0, "view_gain_sigma": 0.0,
                 "interreflection": 0.0, "interreflection_strength": 0.3, "freeze_patterns": False,
-                "conductor_share": 0.0, "conductor_fresnel": "exact", "exact_dielectric_share": 0.0}
+                "conductor_share": 0.0, "conductor_fresnel": "exact", "exact_dielectric_share": 0.0,
+                "coat_share": 0.0}
 #: Readings of the regulariser (``lumimvs.model.loss.regularizer``).
 REG_KINDS = ("fro", "l1", "rows")
 
@@ -117,6 +118,10 @@ class TrainConfig:
     exact_dielectric_share: float = bounded(0.0, SHARE)
     """Share of the other training points given a dielectric's exact Fresnel of an IOR in [1.3, 1.8]
     instead of Schlick's at F0 = 0.04 (``SamplingConfig.exact_dielectric_share``; 0 = the paper's)."""
+
+    coat_share: float = bounded(0.0, SHARE)
+    """Share of the points that are not conductors drawn as plastics: a rough dielectric coat of an
+    IOR in [1.3, 1.8] over their diffuse base (``SamplingConfig.coat_share``; 0 = the paper's)."""
 
     init: str | None = None
     """A model folder (or ``default``) whose weights start the run instead of a random

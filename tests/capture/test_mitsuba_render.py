@@ -51,33 +51,59 @@ def test_sensor_rays_are_the_rig_cameras(stride):
     assert np.abs(uv - ij * stride).max() < 0.01
 
 
-def test_lambertian_sphere_radiometry_matches_ours():
-    """Our renderer and Mitsuba agree within 1 % on a Lambertian sphere away from its edges, under
-    full-on, the camera wall, and a pattern lit on one corner of every face (a flipped LED texture fails it)."""
-    rig = small_rig(96)
-    scene = load_scene(LAMBERT, rig.working_volume)
+def _three_patterns(rig):
+    """Full-on, the camera wall, and a pattern lit on one corner of every face (a flipped LED texture fails it)."""
     n = rig.leds.layout.leds_per_side
     r, c = np.divmod(np.arange(rig.n_leds) % (n * n), n)
     corner = ((r < n // 3) & (c < n // 2)).astype(float)
     face = rig.leds.layout.face_index()
-    W = np.stack([np.ones(rig.n_leds), (face == 1).astype(float), corner], 1).astype(np.float32)
+    return np.stack([np.ones(rig.n_leds), (face == 1).astype(float), corner], 1).astype(np.float32)
+
+
+def _interior_ratios(desc):
+    """Mitsuba's photos over ours of scene ``desc`` in the three patterns, over the lit interior:
+    per pattern, the ratio of the means and the median ratio per pixel, per channel."""
+    rig = small_rig(96)
+    scene = load_scene(desc, rig.working_volume)
+    W = _three_patterns(rig)
     cfg = SimulateConfig(shadows=False, supersample=1, spp=256, max_depth=2)
     ours = render_view(scene, rig, 0.3, W, cfg)
     theirs = mr.render_view(scene, rig, 0.3, W, cfg)
     assert theirs.photos.shape == ours.photos.shape
     assert np.array_equal(theirs.mask, ours.mask) and np.array_equal(theirs.depth, ours.depth)
     inner = binary_erosion(ours.mask, iterations=2)
+    out = []
     for k in range(W.shape[1]):
         a, b = theirs.photos[..., k][inner], ours.photos[..., k][inner]
         lit = b.mean(1) > 0.05 * b.mean(1).max()
         assert lit.sum() > 150
-        ratio = a[lit].mean(0) / b[lit].mean(0)                # per channel, over the lit interior
-        assert np.all(np.abs(ratio - 1) < 0.01), (k, ratio)
-        med = np.median(a[lit] / b[lit], axis=0)               # per pixel: noise only, no bias
-        assert np.all(np.abs(med - 1) < 0.01), (k, med)
+        out.append((a[lit].mean(0) / b[lit].mean(0), np.median(a[lit] / b[lit], axis=0)))
     # the directly seen LEDs are hidden: away from the object the photos are black
-    outside = binary_erosion(~ours.mask, iterations=2)
-    assert theirs.photos[outside].max() == 0
+    assert theirs.photos[binary_erosion(~ours.mask, iterations=2)].max() == 0
+    return out
+
+
+def test_lambertian_sphere_radiometry_matches_ours():
+    """Our renderer and Mitsuba agree within 1 % on a Lambertian sphere away from its edges: the
+    means (no bias) and the per-pixel medians (noise only)."""
+    for k, (ratio, med) in enumerate(_interior_ratios(LAMBERT)):
+        assert np.all(np.abs(ratio - 1) < 0.01), (k, ratio)
+        assert np.all(np.abs(med - 1) < 0.01), (k, med)
+
+
+@pytest.mark.slow
+def test_coated_sphere_is_mitsubas_rough_plastic():
+    """A plastic sphere (``coat_ior``, mapped to ``roughplastic``), its diffuse light through the
+    coat only (``rho_s = 0``): within 3 % of ours, and the same ratio under every pattern within
+    1 %, so the coat's angular shape agrees (Mitsuba's coarser internal reflectance scales its
+    diffuse lobe by 1-2 %, ``tests/render/test_coat.py``)."""
+    plastic = {**LAMBERT, "name": "plastic-sphere", "material": {**LAMBERT["material"], "alpha_x": 0.15, "coat_ior": 1.5}}
+    got = _interior_ratios(plastic)
+    full_on = got[0][0]
+    for k, (ratio, med) in enumerate(got):
+        assert np.all(np.abs(ratio - 1) < 0.03), (k, ratio)
+        assert np.all(np.abs(ratio / full_on - 1) < 0.01), (k, ratio / full_on)
+        assert np.all(np.abs(med - 1) < 0.03), (k, med)
 
 
 def test_glossy_mapping_sets_reflectances_above_one():

@@ -51,6 +51,41 @@ def test_flat_lambertian_square_under_one_led_matches_closed_form(tmp_path):
     np.testing.assert_allclose(photo, expected, rtol=2e-5)
 
 
+def test_a_coated_square_under_one_led_matches_the_quadrature(tmp_path):
+    """A plastic (``coat_ior``): the Lambertian closed form above times the coat's transmittance in
+    and out and its scale, from the direct quadratures of ``lumimvs.render.coat``."""
+    from lumimvs.errors import FormatError
+    from lumimvs.render.coat import albedo_direct, internal_reflectance_direct
+
+    rig = get_preset("lightstage-lite")
+    led = int(np.argmin(np.linalg.norm(rig.leds.positions - [400, 0, 120], axis=1)))  # a side LED: oblique light
+    W = np.zeros((1, rig.n_leds))
+    W[0, led] = 1.0
+    np.save(tmp_path / "one.npy", W)
+    mat = {"type": "uniform", "rho_d": [0.2, 0.5, 0.8], "rho_s": 0.0, "alpha_x": 0.1, "alpha_y": 0.1, "coat_ior": 1.6}
+    scene = {"name": "square", "shape": {"type": "plane", "size": 80}, "size": 80, "center": [0, 0, 20], "smooth": False,
+             "material": mat}
+    (tmp_path / "square.json").write_text(json.dumps(scene))
+    out = tmp_path / "cap"
+    run(SimulateConfig(scene=str(tmp_path / "square.json"), patterns=("matrix",), pattern_file=str(tmp_path / "one.npy"),
+                       **{**SMALL, "views": 2}), out, progress=False)
+    cap = load_capture(out)
+    x, n, (vv, uu) = _points_from_gt(cap, 0)
+    photo = cap.photo(0, "matrix_00_pos")[vv, uu]
+    to_led = rig.leds.positions[led] - x
+    r = np.linalg.norm(to_led, axis=1)
+    cos_i, cos_e = to_led[:, 2] / r, to_led @ -rig.leds.normals[led] / r
+    to_cam = rig.camera.center - x
+    cos_o = to_cam[:, 2] / np.linalg.norm(to_cam, axis=1)
+    coat = (albedo_direct(cos_i, 0.1, 1.6, transmit=True) * albedo_direct(cos_o, 0.1, 1.6, transmit=True)
+            / (1.6**2 * (1 - internal_reflectance_direct(0.1, 1.6))))
+    assert coat.max() < 0.8  # oblique light: the coat takes a quarter, far beyond the tolerance
+    expected = np.array([0.2, 0.5, 0.8])[None] / np.pi * rig.leds.intensities[led] * (coat * cos_e * cos_i / r**2)[:, None]
+    np.testing.assert_allclose(photo, expected, rtol=1e-2)
+    with pytest.raises(FormatError, match="coat_ior"):
+        load_scene({**scene, "material": {**mat, "coat_ior": 3.0}})
+
+
 def test_rebuilt_measurements_equal_pattern_layer(tmp_path):
     rig = get_preset("lightstage-lite")
     torch.manual_seed(0)
