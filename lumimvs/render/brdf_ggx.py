@@ -12,8 +12,8 @@ import numpy as np
 
 from lumimvs.render import kernels
 from lumimvs.render.brdf import Brdf, register_brdf
-from lumimvs.render.fresnel import Fresnel, metal_channels, normal_reflectance
 from lumimvs.render.coat import N_COS, coat_rows
+from lumimvs.render.fresnel import Fresnel, metal_channels, normal_reflectance
 from lumimvs.render.ggx import ggx_brdf
 
 FRESNEL_PARAMS = ("f0", "eta", "k")
