@@ -13,7 +13,8 @@ difference ``|B_mitsuba - B_ours| / |B_ours|`` and the angle between the vectors
 
 and, from a second Mitsuba render with another seed, the Monte-Carlo noise itself
 (``|B_1 - B_2| / sqrt(2) / |B_ours|``) against the samples per pixel. Medians over the pixels.
-Prints a table and writes ``benchmarks/results/renderer_crosscheck.json``.
+Prints a table and writes ``benchmarks/results/renderer_crosscheck.json`` (another scene:
+``renderer_crosscheck-SCENE.json``).
 """
 
 from __future__ import annotations
@@ -159,7 +160,7 @@ def main(argv=None):
                      "Mitsuba s": f"{res['seconds']:.0f}"})
         print_table(rows, list(rows[0]))
         print(flush=True)
-    finish("renderer_crosscheck", record)
+    finish("renderer_crosscheck" if args.scene == "glossy-blob" else f"renderer_crosscheck-{Path(args.scene).stem}", record)
 
 
 if __name__ == "__main__":

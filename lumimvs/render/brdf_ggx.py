@@ -36,6 +36,7 @@ class Ggx(Brdf):
         fres = {f: params[f] for f in FRESNEL_PARAMS if f in params}
         if "coat_scale" in params:
             fres["coat"] = (params["coat_rows"], params["coat_scale"])
+            fres["correlated"] = params["correlated"] > 0
         return ggx_brdf(wi, wo, params["rho_d"], params["rho_s"], params["alpha_x"], params["alpha_y"], **fres)
 
     def point_params(self, points, fresnel=None):
@@ -44,6 +45,7 @@ class Ggx(Brdf):
             if len(fresnel) != len(points):
                 raise ValueError(f"fresnel has {len(fresnel)} points, the points {len(points)}")
             out.update((f, getattr(fresnel, f)) for f in FRESNEL_PARAMS)
+            out["correlated"] = fresnel.correlated.astype(np.float64)
             out["coat_rows"], out["coat_scale"] = np.zeros((len(points), N_COS)), np.zeros(len(points))
             c = np.flatnonzero(fresnel.coat)
             if len(c):
@@ -52,15 +54,15 @@ class Ggx(Brdf):
         return out
 
     def kernel_params(self, points, fresnel=None):
-        """``(rho_s, alpha_x, alpha_y, f0 (P,), ior (P, 3), rows (P, N_COS))``, ``ior`` a point's
-        ``(eta, k, coat_scale)`` and ``rows`` its coat's transmittance; ``f0``, ``ior`` and ``rows``
-        empty without a Fresnel."""
+        """``(rho_s, alpha_x, alpha_y, f0 (P,), ior (P, 4), rows (P, N_COS))``, ``ior`` a point's
+        ``(eta, k, coat_scale, correlated)`` and ``rows`` its coat's transmittance; ``f0``, ``ior``
+        and ``rows`` empty without a Fresnel."""
         f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
         cols = self.point_params(points, fresnel)
         own = tuple(f32(cols[p]) for p in self.params)
         if fresnel is None:
-            return (*own, np.zeros(0, np.float32), np.zeros((0, 3), np.float32), np.zeros((0, N_COS), np.float32))
-        return (*own, f32(cols["f0"]), f32(np.stack([cols["eta"], cols["k"], cols["coat_scale"]], -1)),
+            return (*own, np.zeros(0, np.float32), np.zeros((0, 4), np.float32), np.zeros((0, N_COS), np.float32))
+        return (*own, f32(cols["f0"]), f32(np.stack([cols["eta"], cols["k"], cols["coat_scale"], cols["correlated"]], -1)),
                 f32(cols["coat_rows"]))
 
     def kernel(self):
@@ -86,7 +88,7 @@ class Ggx(Brdf):
             for col, (lo_a, hi_a) in enumerate((cfg.metal_alpha_x_range, cfg.metal_alpha_y_range)):
                 alpha[m, col] = np.exp(rng.uniform(np.log(lo_a), np.log(hi_a), size=len(m)))
         fresnel = None
-        if cfg.conductor_share > 0 or cfg.exact_dielectric_share > 0 or cfg.coat_share > 0:
+        if cfg.conductor_share > 0 or cfg.exact_dielectric_share > 0 or cfg.coat_share > 0 or cfg.correlated_masking_share > 0:
             fresnel = draw_fresnel(rng, cfg, rho_d, rho_s, alpha)
         return {"rho_d": rho_d, "rho_s": rho_s, "alpha_x": alpha[:, 0], "alpha_y": alpha[:, 1]}, fresnel
 
@@ -94,7 +96,8 @@ class Ggx(Brdf):
 def draw_fresnel(rng: np.random.Generator, cfg, rho_d, rho_s, alpha) -> Fresnel:
     """The Fresnel options of ``cfg`` (a ``SamplingConfig``): redraw a share of the materials
     ``rho_d, rho_s (k,)``, ``alpha (k, 2)`` as conductors (in place), give a share of the others an
-    exact dielectric, and a share of those not conductors a dielectric coat."""
+    exact dielectric, a share of those not conductors a dielectric coat, and a share of all
+    height-correlated masking."""
     if cfg.conductor_fresnel not in ("exact", "schlick"):
         raise ValueError(f"conductor_fresnel must be 'exact' or 'schlick', got {cfg.conductor_fresnel!r}")
     k = len(rho_d)
@@ -117,4 +120,6 @@ def draw_fresnel(rng: np.random.Generator, cfg, rho_d, rho_s, alpha) -> Fresnel:
         p = np.flatnonzero(~metal & (rng.random(k) < cfg.coat_share))
         fresnel.eta[p] = rng.uniform(*cfg.dielectric_ior_range, size=len(p))
         fresnel.coat[p] = True
+    if cfg.correlated_masking_share > 0:
+        fresnel.correlated[:] = rng.random(k) < cfg.correlated_masking_share
     return fresnel

@@ -58,16 +58,21 @@ class Fresnel:
         eta: ``(P,)`` real part of the complex IOR, 0 for Schlick's approximation.
         k: ``(P,)`` imaginary part (extinction; 0 for a dielectric).
         coat: ``(P,)`` bool, a dielectric coat of index ``eta`` (``k = 0``) over the diffuse base
-            (``lumimvs.render.ggx.coat_diffuse``); ``None``: no point has one.
+            (``lumimvs.render.coat``); ``None``: no point has one.
+        correlated: ``(P,)`` bool, height-correlated Smith masking instead of the separable one
+            (``lumimvs.render.ggx.smith_g2_correlated``; not a Fresnel, but the same per-point
+            options of the GGX lobe); ``None``: separable everywhere.
     """
 
     f0: np.ndarray
     eta: np.ndarray
     k: np.ndarray
     coat: np.ndarray = field(default=None)
+    correlated: np.ndarray = field(default=None)
 
     def __post_init__(self):
         self.coat = np.zeros(len(self.f0), bool) if self.coat is None else np.asarray(self.coat, bool)
+        self.correlated = np.zeros(len(self.f0), bool) if self.correlated is None else np.asarray(self.correlated, bool)
         bad = self.coat & ((self.eta <= 0) | (self.k != 0))
         if bad.any():
             raise ValueError(f"{int(bad.sum())} coated points without a dielectric index (eta > 0, k = 0)")
@@ -101,8 +106,8 @@ class Fresnel:
         return len(self.f0)
 
     def take(self, idx) -> Fresnel:
-        return Fresnel(self.f0[idx], self.eta[idx], self.k[idx], self.coat[idx])
+        return Fresnel(self.f0[idx], self.eta[idx], self.k[idx], self.coat[idx], self.correlated[idx])
 
     @staticmethod
     def concat(parts: list[Fresnel]) -> Fresnel:
-        return Fresnel(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("f0", "eta", "k", "coat")))
+        return Fresnel(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("f0", "eta", "k", "coat", "correlated")))

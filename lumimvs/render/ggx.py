@@ -7,6 +7,7 @@ Directions are unit vectors ``(..., 3)`` in the local shading frame (tangent, bi
 
 with the anisotropic GGX distribution D, Schlick's Fresnel with F0 = 0.04 and the separable
 Smith masking-shadowing G = G1(w_i) G1(w_o); zero where ``cos_i <= 0`` or ``cos_o <= 0``.
+The masking may instead be height-correlated (``smith_g2_correlated``), per point.
 Optionally F is per point (``fresnel_reflectance``): Schlick's with another F0, or the exact
 reflectance of a dielectric or a conductor (``lumimvs.render.fresnel``). A coated point (a
 plastic: a rough dielectric coat of index ``eta`` over its diffuse base) sends its diffuse light
@@ -71,6 +72,30 @@ def smith_g1(w, alpha_x, alpha_y):
     return _zero_unless(wz > 0, g)
 
 
+def smith_lambda(w, alpha_x, alpha_y):
+    """Smith's ``Lambda(w) = (sqrt(1 + (ax^2 wx^2 + ay^2 wy^2) / wz^2) - 1) / 2`` of GGX, for
+    ``wz > 0``: ``G1 = 1 / (1 + Lambda)``."""
+    wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
+    return 0.5 * (_sqrt(1.0 + ((alpha_x * wx) ** 2 + (alpha_y * wy) ** 2) / wz**2) - 1.0)
+
+
+def smith_g2_correlated(wi, wo, alpha_x, alpha_y):
+    """Height-correlated Smith masking-shadowing ``G2 = 1 / (1 + Lambda(w_i) + Lambda(w_o))``
+    (the two directions see the same heights of the microsurface), 0 unless both ``wz > 0``;
+    at least the separable ``G1(w_i) G1(w_o)``."""
+    ok = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+    wi_s, wo_s = (_where(ok[..., None], w, 0.0 * w + _up(w)) for w in (wi, wo))
+    g = 1.0 / (1.0 + smith_lambda(wi_s, alpha_x, alpha_y) + smith_lambda(wo_s, alpha_x, alpha_y))
+    return _zero_unless(ok, g)
+
+
+def _up(w):
+    """The unit normal ``(0, 0, 1)`` shaped like ``w`` (numpy or torch)."""
+    up = 0.0 * w
+    up[..., 2] = 1.0
+    return up
+
+
 def schlick_fresnel(cos_d, f0=F0_DIELECTRIC):
     """Schlick's approximation ``F = F0 + (1 - F0) (1 - cos_d)^5``, ``cos_d = w_i . h``; ``f0`` per point or one."""
     return f0 + (1.0 - f0) * (1.0 - cos_d) ** 5
@@ -119,20 +144,24 @@ def fresnel_reflectance(cos_d, f0=F0_DIELECTRIC, eta=None, k=None):
     return _where(eta > 0, fresnel_conductor(cos_d, safe, k), schlick)
 
 
-def ggx_brdf(wi, wo, rho_d, rho_s, alpha_x, alpha_y, f0=F0_DIELECTRIC, eta=None, k=None, coat=None):
+def ggx_brdf(wi, wo, rho_d, rho_s, alpha_x, alpha_y, f0=F0_DIELECTRIC, eta=None, k=None, coat=None, correlated=None):
     """The BRDF ``f(w_i, w_o)`` (1/sr) for local unit directions ``wi, wo (..., 3)``.
 
     Material parameters broadcast against ``wi[..., 0]``; ``f0, eta, k``: the Fresnel of
     ``fresnel_reflectance`` (default Schlick at ``F0 = 0.04``, the paper's); ``coat``: per point
     the pair ``(rows, scale)`` of ``lumimvs.render.coat.coat_rows`` (scale 0: no coat), ``None``
-    where no point has one.
+    where no point has one; ``correlated``: per point, height-correlated masking
+    (``smith_g2_correlated``) where true, else the separable ``G1 G1`` (``None``: everywhere).
     """
     cos_i, cos_o = wi[..., 2], wo[..., 2]
     h = wi + wo
     h = h / _sqrt(_sum_last(h * h))
     cos_d = (wi * h).sum(-1)
     fres = fresnel_reflectance(cos_d, f0, eta, k)
-    spec = ggx_ndf(h, alpha_x, alpha_y) * fres * smith_g1(wi, alpha_x, alpha_y) * smith_g1(wo, alpha_x, alpha_y)
+    g = smith_g1(wi, alpha_x, alpha_y) * smith_g1(wo, alpha_x, alpha_y)
+    if correlated is not None:
+        g = _where(correlated, smith_g2_correlated(wi, wo, alpha_x, alpha_y), g)
+    spec = ggx_ndf(h, alpha_x, alpha_y) * fres * g
     diffuse = rho_d / math.pi
     if coat is not None:
         from lumimvs.render.coat import coat_diffuse

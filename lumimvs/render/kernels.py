@@ -16,7 +16,8 @@ F is Schlick's with a per-point F0; a point with an exact Fresnel (a complex IOR
 ``lumimvs.render.fresnel``) is rendered with F0 = 1 (Schlick's is then exactly 1) and its
 specular terms multiplied by the exact F in a second pass, so the first pass stays the one
 vectorised loop per emission profile. The second pass also gives a coated point's diffuse term
-its coat's transmittance (``lumimvs.render.ggx.coat_diffuse``).
+its coat's transmittance (``lumimvs.render.coat``) and a point with height-correlated masking its
+``G2``.
 """
 
 from __future__ import annotations
@@ -84,8 +85,9 @@ def ggx_load(prm, p):
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
 def ggx_point(prm, p, ld, uo, vo, co, one, zero):
     """GGX's per-point state from ``prm = (rho_s, alpha_x, alpha_y, f0, ior)`` (``f0`` ``(0,)`` for
-    the paper's 0.04, ``ior (P, 3)`` complex IORs ``(eta, k)`` where ``eta > 0`` and the coat's
-    scale (0: none), or ``(0, 3)``; ``prm[5]`` the coats' transmittance rows),
+    the paper's 0.04, ``ior (P, 4)`` complex IORs ``(eta, k)`` where ``eta > 0``, the coat's
+    scale (0: none) and 1 for height-correlated masking, or ``(0, 4)``; ``prm[5]`` the coats'
+    transmittance rows),
     its roughness ``ld`` and the local view direction; first whether the exact-Fresnel second pass
     runs (then F0 = 1)."""
     rho_s, f0_, ior = prm[0], prm[3], prm[4]
@@ -94,10 +96,11 @@ def ggx_point(prm, p, ld, uo, vo, co, one, zero):
     spec_scale = rho_s[p] * g1o / (np.float32(4.0) * co) * np.float32(_INV_PI) / (ax * ay)
     iax2, iay2, ax2, ay2 = one / (ax * ax), one / (ay * ay), ax * ax, ay * ay
     f0 = np.float32(F0_DIELECTRIC) if f0_.shape[0] == 0 else f0_[p]
-    exact = ior.shape[0] != 0 and ior[p, 0] > zero
+    has = ior.shape[0] != 0
+    exact = has and ior[p, 0] > zero
     if exact:
         f0 = one
-    return exact, iax2, iay2, ax2, ay2, spec_scale, f0
+    return exact or (has and ior[p, 3] > zero), iax2, iay2, ax2, ay2, spec_scale, f0
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
@@ -130,19 +133,30 @@ def fresnel_exact(c, eta, k):
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
 def ggx_post_load(prm, p):
-    """The complex IOR ``(eta, k)``, the coat's scale and transmittance row of a point with an
-    exact Fresnel, for its second pass."""
-    return prm[4][p, 0], prm[4][p, 1], prm[4][p, 2], prm[5][p]
+    """The complex IOR ``(eta, k)``, the coat's scale and transmittance row and the masking flag of a
+    point with a second pass."""
+    return prm[4][p, 0], prm[4][p, 1], prm[4][p, 2], prm[5][p], prm[4][p, 3]
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
-def ggx_post(st, pl, cos_i, co, cos_d):
-    """The second pass of a point with an exact Fresnel: the factors of its specular term and,
-    coated, of its diffuse term (the coat's transmittance in and out, ``lumimvs.render.coat``)."""
-    fd = np.float32(1.0)
-    if pl[2] > np.float32(0.0):
-        fd = pl[2] * _table(math.sqrt(cos_i), pl[3]) * _table(math.sqrt(co), pl[3])
-    return fresnel_exact(cos_d, pl[0], pl[1]), fd
+def ggx_post(st, pl, ui, vi, ci, uo, vo, co, cos_d):
+    """The second pass of a point with an exact Fresnel or height-correlated masking: the factors of
+    its specular term (the exact F; ``G2 / (G1(w_i) G1(w_o))``) and, coated, of its diffuse term
+    (the coat's transmittance in and out, ``lumimvs.render.coat``)."""
+    one, zero, half = np.float32(1.0), np.float32(0.0), np.float32(0.5)
+    fs, fd = one, one
+    if pl[0] > zero:
+        fs = fresnel_exact(cos_d, pl[0], pl[1])
+    if pl[4] > zero:
+        ax2, ay2 = st[3], st[4]
+        # Lambda = (sqrt(1 + x) - 1) / 2 without the cancellation at small x, and G2 / (G1 G1) as 1 + a small term
+        xi = (ax2 * ui * ui + ay2 * vi * vi) / max(ci * ci, np.float32(1e-12))
+        xo = (ax2 * uo * uo + ay2 * vo * vo) / (co * co)
+        lam_i, lam_o = half * xi / (math.sqrt(one + xi) + one), half * xo / (math.sqrt(one + xo) + one)
+        fs *= one + lam_i * lam_o / (one + lam_i + lam_o)
+    if pl[2] > zero:
+        fd = pl[2] * _table(math.sqrt(max(ci, zero)), pl[3]) * _table(math.sqrt(co), pl[3])
+    return fs, fd
 
 
 @nb.njit(inline="always")
@@ -152,7 +166,7 @@ def reads_nothing(prm, p):
 
 
 @nb.njit(inline="always")
-def unit_factor(st, pl, cos_i, co, cos_d):
+def unit_factor(st, pl, ui, vi, ci, uo, vo, co, cos_d):
     """The ``post`` of a BRDF without a second pass."""
     return np.float32(1.0), np.float32(1.0)
 
@@ -215,7 +229,7 @@ def _lumitexel_template(pos, nrm, tan, rho_d, prm, cam, lx, ly, lz, lnx, lny, ln
             pl = brdf_post_load(prm, p)  # noqa: F821
             for l in range(n_led):
                 _, _, _, ui, vi, ci, _ = _to_led(l, px, py, pz, tx, ty, tz, bx, by, bz, nx, ny, nz, lx, ly, lz)
-                fs, fd = brdf_post(st, pl, max(ci, zero), co, _half(ui, vi, ci, uo, vo, co)[3])  # noqa: F821
+                fs, fd = brdf_post(st, pl, ui, vi, ci, uo, vo, co, _half(ui, vi, ci, uo, vo, co)[3])  # noqa: F821
                 spe[l] *= fs
                 dif[l] *= fd
         if split:
@@ -244,8 +258,8 @@ def make_lumitexel_kernel(load, point, lobe, post_load, post, name: str, cache: 
       analysis fails on a nested one). ``one`` and ``zero`` are the kernel's float32 1 and 0;
     * ``lobe(state, ui, vi, ci, cos_i, hu, hv, hc, cos_d) -> f_s cos_i``: its non-Lambertian term
       per LED (local light direction, ``cos_i = max(ci, 0)``, half vector, ``cos_d = w_i . h``);
-    * ``post_load(prm, p) -> pl`` and ``post(state, pl, cos_i, cos_o, cos_d) -> (f_s, f_d)``:
-      factors of that term and of the Lambertian one, applied in a second loop where asked
+    * ``post_load(prm, p) -> pl`` and ``post(state, pl, ui, vi, ci, uo, vo, co, cos_d) -> (f_s,
+      f_d)``: factors of that term and of the Lambertian one, applied in a second loop where asked
       (``reads_nothing`` and ``unit_factor`` for none).
 
     GGX's split into these hooks keeps each of its loads and constants where its hand-fused

@@ -3,7 +3,7 @@ import pytest
 import torch
 from scipy import integrate
 
-from lumimvs.render.ggx import ggx_brdf, ggx_ndf, schlick_fresnel, smith_g1
+from lumimvs.render.ggx import ggx_brdf, ggx_ndf, schlick_fresnel, smith_g1, smith_g2_correlated, smith_lambda
 
 
 def _unit(v):
@@ -65,3 +65,63 @@ def test_numpy_and_torch_agree(rng):
     f_np = ggx_brdf(wi, wo, *args)
     f_t = ggx_brdf(torch.tensor(wi), torch.tensor(wo), *args).numpy()
     np.testing.assert_allclose(f_np, f_t, rtol=1e-12)
+
+
+def _upper(rng, n):
+    v = rng.normal(size=(n, 3))
+    v[:, 2] = np.abs(v[:, 2]) + 1e-3
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def test_smith_lambda_is_g1s():
+    """``G1 = 1 / (1 + Lambda)``: the closed form of ``smith_g1`` from the slope form of ``Lambda``."""
+    rng = np.random.default_rng(3)
+    w = _upper(rng, 500)
+    ax, ay = rng.uniform(0.01, 0.8, 500), rng.uniform(0.01, 0.8, 500)
+    np.testing.assert_allclose(1 / (1 + smith_lambda(w, ax, ay)), smith_g1(w, ax, ay), rtol=1e-12)
+
+
+def test_height_correlated_masking_bounds_and_closed_forms():
+    rng = np.random.default_rng(4)
+    wi, wo = _upper(rng, 500), _upper(rng, 500)
+    ax, ay = rng.uniform(0.01, 0.8, 500), rng.uniform(0.01, 0.8, 500)
+    g2 = smith_g2_correlated(wi, wo, ax, ay)
+    g1i, g1o = smith_g1(wi, ax, ay), smith_g1(wo, ax, ay)
+    assert np.all(g2 >= g1i * g1o - 1e-15) and np.all(g2 <= np.minimum(g1i, g1o) + 1e-15)
+    lam = smith_lambda(wi, ax, ay)
+    np.testing.assert_allclose(smith_g2_correlated(wi, wi, ax, ay), 1 / (1 + 2 * lam), rtol=1e-12)
+    n = np.array([[0.0, 0.0, 1.0]])
+    assert smith_g2_correlated(n, n, 0.5, 0.5)[0] == 1.0
+    assert smith_g2_correlated(wi[:1] * [1, 1, -1], wo[:1], 0.3, 0.3)[0] == 0.0
+    # the BRDF's specular term takes it where asked, per point
+    both = ggx_brdf(wi, wo, 0.0, 1.0, ax, ay, correlated=np.arange(500) % 2 == 0)
+    np.testing.assert_allclose(both[1::2], ggx_brdf(wi, wo, 0.0, 1.0, ax, ay)[1::2], rtol=1e-12)
+    np.testing.assert_allclose(both[::2] / ggx_brdf(wi, wo, 0.0, 1.0, ax, ay)[::2], (g2 / (g1i * g1o))[::2], rtol=1e-9)
+    t = ggx_brdf(*(torch.tensor(a) for a in (wi, wo)), 0.0, 1.0, torch.tensor(ax), torch.tensor(ay),
+                 correlated=torch.tensor(np.arange(500) % 2 == 0))
+    np.testing.assert_allclose(t.numpy(), both, rtol=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_fast_paths_with_correlated_masking_match_reference(backend):
+    from helpers import random_points
+    from test_lumitexel import fast_tolerance, rel_error
+
+    from lumimvs.render import render_lumitexels
+    from lumimvs.render.fresnel import Fresnel
+    from lumimvs.rig import get_preset
+
+    rng = np.random.default_rng(5)
+    rig, P = get_preset("lightstage-lite"), 80
+    pts = random_points(rng, P, channels=3)
+    eta = np.where(rng.random(P) < 0.5, rng.uniform(1.3, 1.8, P), 0.0)  # with and without an exact Fresnel
+    fres = Fresnel(np.full(P, 0.04), eta, np.zeros(P), correlated=rng.random(P) < 0.5)
+    theta = rng.uniform(0, 2 * np.pi, P)
+    ref = render_lumitexels(pts, rig, theta, backend="reference", fresnel=fres)
+    fast = render_lumitexels(pts, rig, theta, backend=backend, fresnel=fres)
+    # 3 x the paper test's tolerance: a point here with an exact Fresnel and separable masking is at 2.05 x
+    assert np.all(rel_error(fast, ref) <= 3 * fast_tolerance(pts))
+    sep = render_lumitexels(pts, rig, theta, backend="reference", fresnel=Fresnel(fres.f0, fres.eta, fres.k))
+    assert np.array_equal(sep[~fres.correlated], ref[~fres.correlated])
+    lit = fres.correlated & (ref.max(axis=(1, 2)) > 0)
+    assert lit.sum() > 10 and np.all(ref[lit] >= sep[lit] - 1e-12) and np.any(ref[lit] > sep[lit] * 1.001)

@@ -296,3 +296,16 @@ def test_batch_with_conductors_renders_their_fresnel():
     b = sample_training_batch(RIG, 8, np.random.default_rng(4), SamplingConfig(conductor_share=0.0))
     np.testing.assert_array_equal(a.lumitexels, b.lumitexels)
     assert a.fresnel is None
+
+
+def test_correlated_masking_share_flags_points_of_every_kind():
+    from lumimvs.render.sampling import sample_points_with_fresnel
+
+    cfg = SamplingConfig(conductor_share=0.3, coat_share=0.3, correlated_masking_share=0.4)
+    _, fres = sample_points_with_fresnel(np.random.default_rng(6), 20000, RIG, cfg)
+    assert abs(fres.correlated.mean() - 0.4) < 0.015
+    for kind in (fres.k > 0, fres.coat, (fres.k == 0) & ~fres.coat):
+        assert abs(fres.correlated[kind].mean() - 0.4) < 0.03
+    _, fres0 = sample_points_with_fresnel(np.random.default_rng(6), 20000, RIG, SamplingConfig(conductor_share=0.3, coat_share=0.3))
+    np.testing.assert_array_equal(fres.eta, fres0.eta)
+    assert not fres0.correlated.any()
