@@ -88,8 +88,8 @@ def ggx_point(prm, p, ld, uo, vo, co, one, zero):
     the paper's 0.04, ``ior (P, 4)`` complex IORs ``(eta, k)`` where ``eta > 0``, the coat's
     scale (0: none) and 1 for height-correlated masking, or ``(0, 4)``; ``prm[5]`` the coats'
     transmittance rows),
-    its roughness ``ld`` and the local view direction; first whether the exact-Fresnel second pass
-    runs (then F0 = 1)."""
+    its roughness ``ld`` and the local view direction; first whether the second pass runs (an
+    exact Fresnel, then F0 = 1; or height-correlated masking)."""
     rho_s, f0_, ior = prm[0], prm[3], prm[4]
     ax, ay = ld
     g1o = np.float32(2.0) * co / (co + math.sqrt(co * co + ax * ax * uo * uo + ay * ay * vo * vo))

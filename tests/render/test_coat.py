@@ -2,7 +2,6 @@
 against the quadrature, the BRDF against Mitsuba's ``roughplastic`` and the fast paths against the
 reference."""
 
-import os
 
 import numpy as np
 import pytest
@@ -66,17 +65,6 @@ def _random_dirs(rng, n):
     v = rng.normal(size=(n, 3))
     v[:, 2] = np.abs(v[:, 2]) + 0.05
     return v / np.linalg.norm(v, axis=1, keepdims=True)
-
-
-@pytest.fixture(scope="module")
-def mi():
-    os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
-    mitsuba = pytest.importorskip("mitsuba")
-    try:
-        mitsuba.set_variant("scalar_rgb")
-    except Exception as e:  # noqa: BLE001  (a missing LLVM or variant)
-        pytest.skip(f"mitsuba's scalar_rgb variant: {e}")
-    return mitsuba
 
 
 @pytest.mark.parametrize("alpha,eta", [(0.08, 1.5), (0.25, 1.4)])

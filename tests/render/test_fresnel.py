@@ -1,8 +1,6 @@
 """Per-point Fresnel (``lumimvs.render.fresnel``): the exact formulas against Mitsuba 3's, Schlick's
 limits, and the fused kernel's new option against the readable per-LED formula."""
 
-import os
-
 import numpy as np
 import pytest
 import torch
@@ -24,17 +22,6 @@ from lumimvs.rig import get_preset
 
 COS = np.concatenate([np.linspace(0.0, 1.0, 101), [1e-4, 0.003, 0.999]])
 OTHER_IORS = [(0.2, 3.0), (1.5, 0.0), (2.5, 0.5), (1.0, 8.0)]
-
-
-@pytest.fixture(scope="module")
-def mi():
-    os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
-    mitsuba = pytest.importorskip("mitsuba")
-    try:
-        mitsuba.set_variant("scalar_rgb")
-    except (ImportError, AttributeError) as e:
-        pytest.skip(f"mitsuba's scalar_rgb variant: {e}")
-    return mitsuba
 
 
 @pytest.mark.parametrize("eta", [1.05, 1.3, 1.5, 1.8, 2.4])
