@@ -2,7 +2,6 @@
 against the quadrature, the BRDF against Mitsuba's ``roughplastic`` and the fast paths against the
 reference."""
 
-
 import numpy as np
 import pytest
 from helpers import random_points
