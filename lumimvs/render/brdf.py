@@ -69,6 +69,11 @@ class Brdf:
                                                      cls.numba_post_load, cls.numba_post, self.name.replace("-", "_"))
         return k
 
+    def kernel_for(self, prm):
+        """The kernel that renders the points of ``prm`` (``kernel_params``'s): ``kernel()`` unless a
+        BRDF keeps variants of it for some of its parameters."""
+        return self.kernel()
+
     def sample_material(self, rng: np.random.Generator, k: int, cfg) -> tuple[dict[str, np.ndarray], object]:
         """``k`` random materials of the training sampler (``lumimvs.render.sampling``, ``cfg`` its
         ``SamplingConfig``): the ``SurfacePoints`` material fields (``rho_d``, ``rho_s``,

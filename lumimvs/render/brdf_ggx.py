@@ -54,19 +54,28 @@ class Ggx(Brdf):
         return out
 
     def kernel_params(self, points, fresnel=None):
-        """``(rho_s, alpha_x, alpha_y, f0 (P,), ior (P, 4), rows (P, N_COS))``, ``ior`` a point's
-        ``(eta, k, coat_scale, correlated)`` and ``rows`` its coat's transmittance; ``f0``, ``ior``
-        and ``rows`` empty without a Fresnel."""
+        """``(rho_s, alpha_x, alpha_y, f0 (P,), ior (P, 5), rows (P, N_COS))``, ``ior`` a point's
+        ``(eta, k, coat_scale, correlated, schlick)`` and ``rows`` its coat's transmittance; ``f0``,
+        ``ior`` and ``rows`` empty without a Fresnel. A point with height-correlated masking and
+        Schlick's F gets ``eta = 1`` and ``schlick = 1``: the kernel's second pass runs where
+        ``eta > 0`` and then takes Schlick's F with ``f0``."""
         f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
         cols = self.point_params(points, fresnel)
         own = tuple(f32(cols[p]) for p in self.params)
         if fresnel is None:
-            return (*own, np.zeros(0, np.float32), np.zeros((0, 4), np.float32), np.zeros((0, N_COS), np.float32))
-        return (*own, f32(cols["f0"]), f32(np.stack([cols["eta"], cols["k"], cols["coat_scale"], cols["correlated"]], -1)),
-                f32(cols["coat_rows"]))
+            return (*own, np.zeros(0, np.float32), np.zeros((0, 5), np.float32), np.zeros((0, N_COS), np.float32))
+        schlick = (cols["eta"] <= 0) & (cols["correlated"] > 0)
+        eta = np.where(schlick, 1.0, cols["eta"])
+        ior = np.stack([eta, cols["k"], cols["coat_scale"], cols["correlated"], schlick.astype(np.float64)], -1)
+        return (*own, f32(cols["f0"]), f32(ior), f32(cols["coat_rows"]))
 
     def kernel(self):
         return kernels.lumitexel_kernel  # the module's instance: compiled from the same functions, cached on disk
+
+    def kernel_for(self, prm):
+        """``lumitexel_kernel_masked`` where a point has height-correlated masking, else the paper's kernel."""
+        ior = prm[4]
+        return kernels.lumitexel_kernel_masked if ior.shape[0] and (ior[:, 3] > 0).any() else self.kernel()
 
     def sample_material(self, rng, k, cfg):
         """The generator's materials: ``alpha_x, alpha_y`` log-uniform in ``cfg.alpha_range`` (pairs

@@ -16,8 +16,8 @@ F is Schlick's with a per-point F0; a point with an exact Fresnel (a complex IOR
 ``lumimvs.render.fresnel``) is rendered with F0 = 1 (Schlick's is then exactly 1) and its
 specular terms multiplied by the exact F in a second pass, so the first pass stays the one
 vectorised loop per emission profile. The second pass also gives a coated point's diffuse term
-its coat's transmittance (``lumimvs.render.coat``) and a point with height-correlated masking its
-``G2``.
+its coat's transmittance (``lumimvs.render.coat``); points with height-correlated masking take
+a kernel of their own whose second pass also applies ``G2`` (``ggx_post_masked``).
 """
 
 from __future__ import annotations
@@ -85,22 +85,21 @@ def ggx_load(prm, p):
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
 def ggx_point(prm, p, ld, uo, vo, co, one, zero):
     """GGX's per-point state from ``prm = (rho_s, alpha_x, alpha_y, f0, ior)`` (``f0`` ``(0,)`` for
-    the paper's 0.04, ``ior (P, 4)`` complex IORs ``(eta, k)`` where ``eta > 0``, the coat's
-    scale (0: none) and 1 for height-correlated masking, or ``(0, 4)``; ``prm[5]`` the coats'
-    transmittance rows),
-    its roughness ``ld`` and the local view direction; first whether the second pass runs (an
-    exact Fresnel, then F0 = 1; or height-correlated masking)."""
+    the paper's 0.04, ``ior (P, 5)``: complex IORs ``(eta, k)`` where ``eta > 0`` (the second
+    pass), the coat's scale (0: none), 1 for height-correlated masking and 1 where the second pass
+    takes Schlick's F with ``f0`` instead of the exact one; or ``(0, 5)``; ``prm[5]`` the coats'
+    transmittance rows), its roughness ``ld`` and the local view direction; first whether the
+    second pass runs (then F0 = 1). Its code is the paper kernel's: its first pass keeps its bits."""
     rho_s, f0_, ior = prm[0], prm[3], prm[4]
     ax, ay = ld
     g1o = np.float32(2.0) * co / (co + math.sqrt(co * co + ax * ax * uo * uo + ay * ay * vo * vo))
     spec_scale = rho_s[p] * g1o / (np.float32(4.0) * co) * np.float32(_INV_PI) / (ax * ay)
     iax2, iay2, ax2, ay2 = one / (ax * ax), one / (ay * ay), ax * ax, ay * ay
     f0 = np.float32(F0_DIELECTRIC) if f0_.shape[0] == 0 else f0_[p]
-    has = ior.shape[0] != 0
-    exact = has and ior[p, 0] > zero
+    exact = ior.shape[0] != 0 and ior[p, 0] > zero
     if exact:
         f0 = one
-    return exact or (has and ior[p, 3] > zero), iax2, iay2, ax2, ay2, spec_scale, f0
+    return exact, iax2, iay2, ax2, ay2, spec_scale, f0
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
@@ -133,29 +132,44 @@ def fresnel_exact(c, eta, k):
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
 def ggx_post_load(prm, p):
-    """The complex IOR ``(eta, k)``, the coat's scale and transmittance row and the masking flag of a
-    point with a second pass."""
-    return prm[4][p, 0], prm[4][p, 1], prm[4][p, 2], prm[5][p], prm[4][p, 3]
+    """The complex IOR ``(eta, k)``, the coat's scale and transmittance row, the masking flag, the
+    Schlick flag and ``f0`` of a point with a second pass."""
+    return prm[4][p, 0], prm[4][p, 1], prm[4][p, 2], prm[5][p], prm[4][p, 3], prm[4][p, 4], prm[3][p]
 
 
 @nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
 def ggx_post(st, pl, ui, vi, ci, uo, vo, co, cos_d):
-    """The second pass of a point with an exact Fresnel or height-correlated masking: the factors of
-    its specular term (the exact F; ``G2 / (G1(w_i) G1(w_o))``) and, coated, of its diffuse term
-    (the coat's transmittance in and out, ``lumimvs.render.coat``)."""
-    one, zero, half = np.float32(1.0), np.float32(0.0), np.float32(0.5)
-    fs, fd = one, one
-    if pl[0] > zero:
+    """The second pass of a point with an exact Fresnel: the factors of its specular term (its F,
+    exact or Schlick's) and, coated, of its diffuse term (the coat's transmittance in and out,
+    ``lumimvs.render.coat``)."""
+    one, zero = np.float32(1.0), np.float32(0.0)
+    fd = one
+    if pl[5] > zero:  # Schlick's with the point's f0 (its first pass ran at F0 = 1)
+        m = one - cos_d
+        m2 = m * m
+        fs = pl[6] + (one - pl[6]) * (m2 * m2 * m)
+    else:
         fs = fresnel_exact(cos_d, pl[0], pl[1])
-    if pl[4] > zero:
+    if pl[2] > zero:
+        fd = pl[2] * _table(math.sqrt(max(ci, zero)), pl[3]) * _table(math.sqrt(co), pl[3])
+    return fs, fd
+
+
+@nb.njit(inline="always", fastmath=_FASTMATH, cache=True)
+def ggx_post_masked(st, pl, ui, vi, ci, uo, vo, co, cos_d):
+    """``ggx_post``, and the specular factor ``G2 / (G1(w_i) G1(w_o)) = 1 + Lambda_i Lambda_o / (1 +
+    Lambda_i + Lambda_o)`` of a point with height-correlated masking, ``Lambda = (sqrt(1 + x) - 1) /
+    2`` written without its cancellation at small ``x``. A kernel of its own
+    (``lumitexel_kernel_masked``): inside the paper's kernel this code changes how LLVM compiles
+    the first pass, and with it that kernel's bits."""
+    fs, fd = ggx_post(st, pl, ui, vi, ci, uo, vo, co, cos_d)
+    if pl[4] > np.float32(0.0):
+        one, half = np.float32(1.0), np.float32(0.5)
         ax2, ay2 = st[3], st[4]
-        # Lambda = (sqrt(1 + x) - 1) / 2 without the cancellation at small x, and G2 / (G1 G1) as 1 + a small term
         xi = (ax2 * ui * ui + ay2 * vi * vi) / max(ci * ci, np.float32(1e-12))
         xo = (ax2 * uo * uo + ay2 * vo * vo) / (co * co)
         lam_i, lam_o = half * xi / (math.sqrt(one + xi) + one), half * xo / (math.sqrt(one + xo) + one)
         fs *= one + lam_i * lam_o / (one + lam_i + lam_o)
-    if pl[2] > zero:
-        fd = pl[2] * _table(math.sqrt(max(ci, zero)), pl[3]) * _table(math.sqrt(co), pl[3])
     return fs, fd
 
 
@@ -278,6 +292,9 @@ def make_lumitexel_kernel(load, point, lobe, post_load, post, name: str, cache: 
 #: GGX's kernel, the one training and simulation run (compiled once, cached on disk).
 lumitexel_kernel = make_lumitexel_kernel(ggx_load, ggx_point, ggx_lobe, ggx_post_load, ggx_post, "ggx",
                                          cache=True)
+#: GGX's kernel for points with height-correlated masking (compiled on first use, cached on disk).
+lumitexel_kernel_masked = make_lumitexel_kernel(ggx_load, ggx_point, ggx_lobe, ggx_post_load, ggx_post_masked,
+                                                "ggx_masked", cache=True)
 
 
 @nb.njit(fastmath=_FASTMATH, cache=True)

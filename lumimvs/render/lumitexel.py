@@ -131,7 +131,7 @@ def _render_numba(points, rig, theta, visibility, out, split=False, visibility_c
     model = get_brdf(brdf)
     prm = model.kernel_params(points, fresnel)
     if len(points):
-        model.kernel()(
+        model.kernel_for(prm)(
             _f32(world.position), _f32(world.normal), _f32(world.tangent), rho_d, prm, _f32(rig.camera.center),
             soa["px"], soa["py"], soa["pz"], soa["nx"], soa["ny"], soa["nz"], soa["e"], mode, exponent, table, vis, cells, split, out)
     return out
