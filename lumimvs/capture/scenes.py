@@ -23,9 +23,9 @@ Materials are fields over the object's surface that give, per point, ``rho_d`` (
   ``rho_d`` from an sRGB 8-bit texture through the mesh's UV coordinates.
 
 Any material may carry ``"coat_ior": eta`` (a plastic: a rough dielectric coat of that index over
-the diffuse base, ``lumimvs.render.coat``) and ``"tangent": {"type": "azimuthal"}`` (brushed around the object's z axis,
-the default) or ``{"type": "direction", "vector": [x, y, z]}``; the tangent is projected into the
-surface's tangent plane.
+the diffuse base, ``lumimvs.render.coat``) and ``"tangent": {"type": "azimuthal"}`` (brushed
+around the object's z axis, the default) or ``{"type": "direction", "vector": [x, y, z]}``; the
+tangent is projected into the surface's tangent plane.
 """
 
 from __future__ import annotations

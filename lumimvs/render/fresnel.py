@@ -91,13 +91,6 @@ class Fresnel:
         return cls(np.full_like(eta, F0_DIELECTRIC), eta, k)
 
     @classmethod
-    def coated(cls, eta) -> Fresnel:
-        """Plastics: a dielectric coat of index ``eta``, its exact Fresnel on the specular term."""
-        fr = cls.exact(eta)
-        fr.coat[:] = True
-        return fr
-
-    @classmethod
     def default(cls, n: int) -> Fresnel:
         """The paper's: Schlick at ``F0 = 0.04`` for ``n`` points."""
         return cls.schlick(np.full(n, F0_DIELECTRIC))
