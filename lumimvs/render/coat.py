@@ -112,34 +112,3 @@ def coat_rows(alpha, eta) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"a coat's index must lie in [{ETA_GRID[0]}, {ETA_GRID[-1]}]")
     ext, internal = _tables()
     return _bilinear(ext, alpha, eta), 1.0 / (eta**2 * (1.0 - _bilinear(internal, alpha, eta)))
-
-
-def row_at(row, c):
-    """Transmittance rows ``row (..., N_COS)`` at ``cos = c (...)`` clamped to [0, 1], linear in
-    ``sqrt(cos)`` (numpy or torch; ``row`` broadcasts against ``c``)."""
-    n = row.shape[-1] - 1
-    if isinstance(c, np.ndarray) or np.isscalar(c):
-        x = np.sqrt(np.clip(c, 0.0, 1.0)) * n
-        i = np.minimum(x.astype(int), n - 1)
-        row = np.broadcast_to(row, np.shape(x) + row.shape[-1:])
-        lo, hi = np.take_along_axis(row, i[..., None], -1)[..., 0], np.take_along_axis(row, i[..., None] + 1, -1)[..., 0]
-    else:
-        import torch
-
-        x = c.clamp(0.0, 1.0).sqrt() * n
-        i = x.long().clamp(max=n - 1)
-        row = row.expand(*x.shape, row.shape[-1])
-        lo, hi = torch.gather(row, -1, i[..., None])[..., 0], torch.gather(row, -1, i[..., None] + 1)[..., 0]
-    f = x - i
-    return lo * (1 - f) + hi * f
-
-
-def coat_diffuse(cos_i, cos_o, rows, scale):
-    """The factor of ``rho_d / pi`` of a point with transmittance rows ``rows (..., N_COS)`` and scale
-    ``scale`` (``coat_rows``) where ``scale > 0``; 1 (no coat) where it is 0 (numpy or torch)."""
-    t = scale * row_at(rows, cos_i) * row_at(rows, cos_o)
-    if isinstance(t, np.ndarray) or np.isscalar(t):
-        return np.where(scale > 0, t, 1.0)
-    import torch
-
-    return torch.where(scale > 0, t, torch.ones_like(t))

@@ -144,6 +144,39 @@ def fresnel_reflectance(cos_d, f0=F0_DIELECTRIC, eta=None, k=None):
     return _where(eta > 0, fresnel_conductor(cos_d, safe, k), schlick)
 
 
+def row_at(row, c):
+    """A coat's transmittance rows ``row (..., N)`` (``lumimvs.render.coat.coat_rows``, nodes
+    uniform in ``sqrt(cos)``) at ``cos = c (...)`` clamped to [0, 1], linear in ``sqrt(cos)``
+    (numpy or torch; ``row`` broadcasts against ``c``)."""
+    n = row.shape[-1] - 1
+    if isinstance(c, np.ndarray) or np.isscalar(c):
+        x = np.sqrt(np.clip(c, 0.0, 1.0)) * n
+        i = np.minimum(x.astype(int), n - 1)
+        row = np.broadcast_to(row, np.shape(x) + row.shape[-1:])
+        lo, hi = np.take_along_axis(row, i[..., None], -1)[..., 0], np.take_along_axis(row, i[..., None] + 1, -1)[..., 0]
+    else:
+        import torch
+
+        x = c.clamp(0.0, 1.0).sqrt() * n
+        i = x.long().clamp(max=n - 1)
+        row = row.expand(*x.shape, row.shape[-1])
+        lo, hi = torch.gather(row, -1, i[..., None])[..., 0], torch.gather(row, -1, i[..., None] + 1)[..., 0]
+    f = x - i
+    return lo * (1 - f) + hi * f
+
+
+def coat_diffuse(cos_i, cos_o, rows, scale):
+    """The factor of ``rho_d / pi`` of a coated point, ``scale T(cos_i) T(cos_o)``, from its
+    transmittance rows and scale (``lumimvs.render.coat.coat_rows``) where ``scale > 0``; 1 (no
+    coat) where it is 0 (numpy or torch)."""
+    t = scale * row_at(rows, cos_i) * row_at(rows, cos_o)
+    if isinstance(t, np.ndarray) or np.isscalar(t):
+        return np.where(scale > 0, t, 1.0)
+    import torch
+
+    return torch.where(scale > 0, t, torch.ones_like(t))
+
+
 def ggx_brdf(wi, wo, rho_d, rho_s, alpha_x, alpha_y, f0=F0_DIELECTRIC, eta=None, k=None, coat=None, correlated=None):
     """The BRDF ``f(w_i, w_o)`` (1/sr) for local unit directions ``wi, wo (..., 3)``.
 
@@ -164,8 +197,6 @@ def ggx_brdf(wi, wo, rho_d, rho_s, alpha_x, alpha_y, f0=F0_DIELECTRIC, eta=None,
     spec = ggx_ndf(h, alpha_x, alpha_y) * fres * g
     diffuse = rho_d / math.pi
     if coat is not None:
-        from lumimvs.render.coat import coat_diffuse
-
         diffuse = diffuse * coat_diffuse(cos_i, cos_o, *coat)
     f = diffuse + rho_s * spec / (4.0 * cos_i * cos_o)
     return _zero_unless((cos_i > 0) & (cos_o > 0), f)

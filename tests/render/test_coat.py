@@ -8,9 +8,9 @@ from helpers import random_points
 from test_lumitexel import fast_tolerance, rel_error
 
 from lumimvs.render import render_lumitexels
-from lumimvs.render.coat import ALPHA_GRID, ETA_GRID, albedo_direct, coat_rows, internal_reflectance_direct, row_at
+from lumimvs.render.coat import ALPHA_GRID, ETA_GRID, albedo_direct, coat_rows, internal_reflectance_direct
 from lumimvs.render.fresnel import Fresnel
-from lumimvs.render.ggx import fresnel_dielectric, ggx_brdf
+from lumimvs.render.ggx import fresnel_dielectric, ggx_brdf, row_at
 from lumimvs.render.lumitexel import render_diffuse_specular
 from lumimvs.render.sampling import SamplingConfig, sample_points_with_fresnel
 from lumimvs.rig import get_preset
