@@ -12,9 +12,10 @@ back to the base. Summed over those bounces in the linear form (the one Mitsuba'
 ``T`` is the directional transmittance of the coat's rough microfacet interface and ``F_dr = int
 2 c E_inside(c) dc`` the cosine-weighted reflectance from inside (index ``1 / eta``), both by
 quadrature (``albedo_direct``) with the point's roughness ``sqrt(alpha_x alpha_y)``. A smooth coat
-has ``T = 1 - F``, ``F`` the Fresnel reflectance. The renderers read ``E`` from a table over
-``(cos, alpha, eta)`` computed once (``coat_rows``), which ``tests/render/test_coat.py`` checks
-against the direct quadrature and the whole BRDF against Mitsuba's ``roughplastic``.
+has ``T = 1 - F``, ``F`` the Fresnel reflectance. The renderers read ``T`` and ``F_dr`` from
+tables over ``(sqrt cos, alpha, eta)`` computed once (``coat_rows``), which
+``tests/render/test_coat.py`` checks against the direct quadrature, and the whole BRDF against
+Mitsuba's ``roughplastic`` (``docs/results.md``, "Plastics in the generator").
 """
 
 from __future__ import annotations
@@ -26,8 +27,8 @@ import numpy as np
 from lumimvs.render.ggx import fresnel_dielectric
 
 N_COS = 33
-"""Nodes of a point's transmittance row, uniform in ``sqrt(cos)`` over [0, 1] (dense towards
-grazing, where a smooth coat's transmittance bends: 3e-3 at most from the quadrature)."""
+"""Nodes of a point's transmittance row, uniform in ``sqrt(cos)`` over [0, 1]: dense towards
+grazing, where a smooth coat's transmittance bends."""
 ALPHA_GRID = np.geomspace(0.004, 0.7, 16)
 """Roughness nodes of the table (log-spaced; a roughness outside is clamped)."""
 ETA_GRID = np.linspace(1.2, 2.0, 9)
