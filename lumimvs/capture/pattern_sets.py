@@ -19,7 +19,7 @@ def _model_patterns(model_dir: str | None, rig: Rig) -> tuple[np.ndarray, dict]:
     net = load_model(model_dir, rig=rig)
     card = read_model_card(model_dir)
     W = net.pattern_matrix().detach().cpu().numpy().astype(np.float64)
-    meta = {"model": str(model_dir), "weights_sha256": card.get("weights_sha256"),
+    meta = {"model": str(model_dir), "weights_sha256": card.get("weights_sha256"), "patterns_sha256": net.patterns_sha256(),
             "m_sensitive": net.config.m_sensitive if net.config.has_sensitive else 0,
             "m_insensitive": net.config.m_insensitive if net.config.has_insensitive else 0}
     return W, meta

@@ -11,6 +11,9 @@ pattern layer: the same raw measurement vector goes to both branches.
 
 from __future__ import annotations
 
+import hashlib
+
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -93,6 +96,18 @@ class FeatureNet(nn.Module):
             raise LumimvsError("a raw-input model has no lighting patterns")
         rows = [p.normalized_weight() for p in (self.sensitive_patterns, self.insensitive_patterns) if p is not None]
         return torch.cat(rows, dim=0)
+
+    def patterns_sha256(self) -> str:
+        """SHA-256 of the pattern layers' weights as stored (float32 bits, sensitive branch first): two
+        models with this digest light the same photos, whatever else differs (a ``--freeze-patterns``
+        fine-tune and its parent, or two such siblings)."""
+        if self.config.raw_mode:
+            raise LumimvsError("a raw-input model has no lighting patterns")
+        h = hashlib.sha256()
+        for layer in (self.sensitive_patterns, self.insensitive_patterns):
+            w = np.ascontiguousarray(layer.weight.detach().cpu().numpy(), "<f4") if layer is not None else np.zeros(0, "<f4")
+            h.update(np.asarray(w.shape, "<i8").tobytes() + w.tobytes())
+        return h.hexdigest()
 
     def split_measurements(self, measurements: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """``(..., m)`` measurements in ``pattern_matrix`` order -> ``(meas_sens, meas_insens)``.

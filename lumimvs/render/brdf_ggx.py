@@ -90,22 +90,25 @@ class Ggx(Brdf):
                 break
             alpha[bad] = np.exp(rng.uniform(log_lo, log_hi, size=(int(bad.sum()), 2)))
         rho_d, rho_s = rng.uniform(*cfg.rho_d_range, size=k), rng.uniform(*cfg.rho_s_range, size=k)
+        brushed = np.zeros(k, bool)
         if cfg.metal_share > 0:
-            m = np.flatnonzero(rng.random(k) < cfg.metal_share)
+            brushed = rng.random(k) < cfg.metal_share
+            m = np.flatnonzero(brushed)
             rho_d[m] = rng.uniform(*cfg.metal_rho_d_range, size=len(m))
             rho_s[m] = rng.uniform(*cfg.metal_rho_s_range, size=len(m))
             for col, (lo_a, hi_a) in enumerate((cfg.metal_alpha_x_range, cfg.metal_alpha_y_range)):
                 alpha[m, col] = np.exp(rng.uniform(np.log(lo_a), np.log(hi_a), size=len(m)))
         fresnel = None
         if cfg.conductor_share > 0 or cfg.exact_dielectric_share > 0 or cfg.coat_share > 0 or cfg.correlated_masking_share > 0:
-            fresnel = draw_fresnel(rng, cfg, rho_d, rho_s, alpha)
+            fresnel = draw_fresnel(rng, cfg, rho_d, rho_s, alpha, brushed)
         return {"rho_d": rho_d, "rho_s": rho_s, "alpha_x": alpha[:, 0], "alpha_y": alpha[:, 1]}, fresnel
 
 
-def draw_fresnel(rng: np.random.Generator, cfg, rho_d, rho_s, alpha) -> Fresnel:
+def draw_fresnel(rng: np.random.Generator, cfg, rho_d, rho_s, alpha, brushed=None) -> Fresnel:
     """The Fresnel options of ``cfg`` (a ``SamplingConfig``): redraw a share of the materials
     ``rho_d, rho_s (k,)``, ``alpha (k, 2)`` as conductors (in place), give a share of the others an
-    exact dielectric, a share of those not conductors a dielectric coat, and a share of all
+    exact dielectric, a share of those neither conductors nor brushed metals (``brushed (k,)``
+    bool, unless ``cfg.coat_brushed_metals``) a dielectric coat, and a share of all
     height-correlated masking."""
     if cfg.conductor_fresnel not in ("exact", "schlick"):
         raise ValueError(f"conductor_fresnel must be 'exact' or 'schlick', got {cfg.conductor_fresnel!r}")
@@ -126,9 +129,11 @@ def draw_fresnel(rng: np.random.Generator, cfg, rho_d, rho_s, alpha) -> Fresnel:
     d = np.flatnonzero(~metal & (rng.random(k) < cfg.exact_dielectric_share))
     fresnel.eta[d] = rng.uniform(*cfg.dielectric_ior_range, size=len(d))
     if cfg.coat_share > 0:  # drawn last, and only when on: the other options keep their streams
-        p = np.flatnonzero(~metal & (rng.random(k) < cfg.coat_share))
-        fresnel.eta[p] = rng.uniform(*cfg.dielectric_ior_range, size=len(p))
-        fresnel.coat[p] = True
+        plastic = ~metal & (rng.random(k) < cfg.coat_share)
+        ior = rng.uniform(*cfg.dielectric_ior_range, size=int(plastic.sum()))
+        if brushed is not None and not cfg.coat_brushed_metals:  # the same draws either way
+            ior, plastic = ior[~brushed[plastic]], plastic & ~brushed
+        fresnel.eta[plastic], fresnel.coat[plastic] = ior, True
     if cfg.correlated_masking_share > 0:
         fresnel.correlated[:] = rng.random(k) < cfg.correlated_masking_share
     return fresnel

@@ -148,6 +148,10 @@ class SamplingConfig:
     ``dielectric_ior_range``, over its diffuse base, whose light then passes the coat in and out
     (``lumimvs.render.coat``); the specular term takes the coat's exact Fresnel. Mitsuba's
     ``roughplastic`` is this material."""
+    coat_brushed_metals: bool = False
+    """Whether the coats fall on the brushed-metal points (``metal_share``) too, as in the first
+    plastics runs (`docs/results.md`, "Plastics in the generator"); by default they do not: a
+    coat over a diffuse base is no model of a brushed metal."""
     correlated_masking_share: float = 0.0
     """Share of the points with height-correlated Smith masking-shadowing ``1 / (1 + Lambda_i +
     Lambda_o)`` instead of the separable ``G1(w_i) G1(w_o)`` (0 = none, the paper's generator)."""

@@ -32,7 +32,7 @@ SAMPLER_NAMES = {
 }
 #: The sampler's domain-randomisation fields (printed by ``evaluate-model`` only when given).
 RANDOMISATION = ("led_gain_sigma", "view_gain_sigma", "interreflection", "interreflection_strength", "conductor_share",
-                 "conductor_fresnel", "exact_dielectric_share", "coat_share",
+                 "conductor_fresnel", "exact_dielectric_share", "coat_share", "coat_brushed_metals",
                  "correlated_masking_share")
 #: Names of ``TrainConfig``'s options beyond the generated ones (the bounds are the fields').
 TRAIN_NAMES = {

@@ -29,7 +29,8 @@ LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_an
                 "cluster_radius": 3.0, "sensor_noise": None, "led_gain_sigma": 0.0, "view_gain_sigma": 0.0,
                 "interreflection": 0.0, "interreflection_strength": 0.3, "freeze_patterns": False,
                 "conductor_share": 0.0, "conductor_fresnel": "exact", "exact_dielectric_share": 0.0,
-                "coat_share": 0.0, "correlated_masking_share": 0.0}
+                "coat_share": 0.0, "correlated_masking_share": 0.0,
+                "coat_brushed_metals": True}
 #: Readings of the regulariser (``lumimvs.model.loss.regularizer``).
 REG_KINDS = ("fro", "l1", "rows")
 
@@ -122,6 +123,10 @@ class TrainConfig:
     coat_share: float = bounded(0.0, SHARE)
     """Share of the points that are not conductors drawn as plastics: a rough dielectric coat of an
     IOR in [1.3, 1.8] over their diffuse base (``SamplingConfig.coat_share``; 0 = the paper's)."""
+
+    coat_brushed_metals: bool = False
+    """Whether coats fall on the brushed metals (``metal_share``) too (``SamplingConfig.coat_brushed_metals``;
+    runs saved before the field existed did)."""
 
     correlated_masking_share: float = bounded(0.0, SHARE)
     """Share of the points with height-correlated Smith masking instead of the separable one

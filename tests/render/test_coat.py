@@ -146,3 +146,21 @@ def test_sampler_draws_coats_on_non_conductors():
     np.testing.assert_array_equal(fres.k, fres0.k)
     with pytest.raises(ValueError, match="dielectric index"):
         Fresnel(np.full(2, 0.04), np.zeros(2), np.zeros(2), np.ones(2, bool))
+
+
+def test_sampler_keeps_coats_off_brushed_metals_unless_asked():
+    rig = get_preset("lightstage-lite")
+    # a brushed metal's rho_d of 2 (outside the other points' range) marks it
+    cfg = SamplingConfig(metal_share=0.5, metal_rho_d_range=(2.0, 2.0), coat_share=0.6)
+    pts, fres = sample_points_with_fresnel(np.random.default_rng(5), 20000, rig, cfg)
+    brushed = pts.rho_d == 2.0
+    assert abs(brushed.mean() - 0.5) < 0.015
+    assert not np.any(fres.coat & brushed) and abs(fres.coat[~brushed].mean() - 0.6) < 0.02
+    assert np.all(fres.eta[brushed] == 0)  # Schlick at 0.04, the brushed-metal prior's Fresnel
+    cfg_all = SamplingConfig(metal_share=0.5, metal_rho_d_range=(2.0, 2.0), coat_share=0.6, coat_brushed_metals=True)
+    pts1, fres1 = sample_points_with_fresnel(np.random.default_rng(5), 20000, rig, cfg_all)
+    assert abs(fres1.coat[brushed].mean() - 0.6) < 0.02
+    # the same draws: only the brushed metals' coats differ
+    np.testing.assert_array_equal(pts1.rho_d, pts.rho_d)
+    np.testing.assert_array_equal(fres1.coat[~brushed], fres.coat[~brushed])
+    np.testing.assert_array_equal(fres1.eta[~brushed], fres.eta[~brushed])

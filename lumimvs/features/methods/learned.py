@@ -29,8 +29,11 @@ def photographed_model_sha(capture, model) -> str | None:
     sha = card.get("weights_sha256")
     if not capture.has_set("model"):
         return sha
-    shown = capture.pattern_set("model").meta.get("weights_sha256")
-    if shown is not None and sha is not None and shown != sha and not same_patterns_as(card, shown):
+    meta = capture.pattern_set("model").meta
+    shown = meta.get("weights_sha256")
+    if shown is None or sha is None or shown == sha or same_patterns_as(card, shown):
+        return sha
+    if meta.get("patterns_sha256") is None or meta["patterns_sha256"] != load_model(folder, rig=capture.rig).patterns_sha256():
         raise LumimvsError(f"{capture.root / 'capture.json'}: its 'model' photos show the patterns of the model "
                            f"with weights {shown[:12]} ({capture.pattern_set('model').meta.get('model', '?')}), not of "
                            f"{folder} ({sha[:12]}); re-simulate the capture with this model or pass the one it was taken with")
@@ -40,7 +43,9 @@ def photographed_model_sha(capture, model) -> str | None:
 def same_patterns_as(card: dict, weights_sha256: str) -> bool:
     """Whether the model of ``card`` has the pattern layers of the model with ``weights_sha256``:
     it was fine-tuned from that model with ``--freeze-patterns`` (the patterns stay bit-identical,
-    ``tests/train/test_trainer.py``), so it reads the photos taken with that model's patterns."""
+    ``tests/train/test_trainer.py``), so it reads the photos taken with that model's patterns.
+    (Captures that record their patterns' digest, ``patterns_sha256``, are read by any model with
+    those patterns, siblings too; this rule serves the captures made before.)"""
     init = card.get("init_model") or {}
     return bool((card.get("train_config") or {}).get("freeze_patterns")) and init.get("weights_sha256") == weights_sha256
 
