@@ -26,7 +26,7 @@ def _variant(tmp_path, name, edit):
     """The shipped model with ``edit(net)`` applied, saved as ``tmp_path/name`` (no training record)."""
     import torch
 
-    from lumimvs.model.model_files import load_model, read_model_card, save_model, resolve_model_dir
+    from lumimvs.model.model_files import load_model, read_model_card, resolve_model_dir, save_model
 
     net = load_model("default")
     with torch.no_grad():
