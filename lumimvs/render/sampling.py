@@ -32,7 +32,7 @@ IOR range (``docs/results.md``, "Conductors and Fresnel in the generator").
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -106,6 +106,10 @@ class SamplingConfig:
     led_gain_sigma: float = 0.0
     """Calibration error of the LED intensities (0 = none): every LED's entries are multiplied by
     ``max(0, N(1, sigma))``, one factor per LED shared by the whole batch (one rig, mis-calibrated)."""
+    led_position_sigma: float = 0.0
+    """Calibration error of the LED positions, mm (0 = none): every LED sits ``N(0, sigma^2)`` per
+    axis off where the rig says, one offset per LED shared by the whole batch, and the lumitexels
+    are rendered with the moved LEDs (the network still reads the rig as calibrated)."""
     view_gain_sigma: float = 0.0
     """Camera gain error per view (0 = none): each lumitexel (a point at one view) is multiplied by
     ``max(0, N(1, sigma))``; the two views of a pair get independent factors."""
@@ -172,6 +176,8 @@ class TrainingBatch:
         bounce_axis, bounce_strength: ``(k, 3)`` object-frame axes and ``(k,)`` strengths of the
             interreflection terms (strength 0: none); ``None`` without ``interreflection``.
         led_gain: ``(L,)`` LED calibration factors; ``None`` without ``led_gain_sigma``.
+        led_offset: ``(L, 3)`` world offsets (mm) of the LEDs that lit the batch; ``None`` without
+            ``led_position_sigma``.
         view_gain: ``(k, 2)`` camera gain factors; ``None`` without ``view_gain_sigma``.
         fresnel: the points' ``Fresnel``; ``None`` (Schlick at 0.04) without the Fresnel options.
     """
@@ -185,6 +191,7 @@ class TrainingBatch:
     bounce_axis: np.ndarray | None = None
     bounce_strength: np.ndarray | None = None
     led_gain: np.ndarray | None = None
+    led_offset: np.ndarray | None = None
     view_gain: np.ndarray | None = None
     fresnel: Fresnel | None = None
 
@@ -335,6 +342,10 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
     if cfg.cluster_size > 1:
         points, theta, anchor = _clusters(points, theta, k, rng, cfg, cam)
         fresnel = None if fresnel is None else fresnel.take(anchor)
+    extra = {}
+    if cfg.led_position_sigma > 0:  # drawn only when on, so the default keeps its stream
+        extra["led_offset"] = rng.normal(0.0, cfg.led_position_sigma, size=(rig.n_leds, 3))
+        rig = moved_leds(rig, extra["led_offset"])
     both = _concat([points, points])
     lum = render_lumitexels(both, rig, np.concatenate([theta[:, 0], theta[:, 1]]), out=out,
                             fresnel=None if fresnel is None else Fresnel.concat([fresnel, fresnel]), brdf=brdf)
@@ -344,7 +355,6 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
     occluder = (None, None)
     if cfg.occlusion > 0:
         occluder = _occlude(lum, points, theta, rig, rng, cfg)
-    extra = {}
     # each drawn only when its option is on, after everything else, so the other streams stay as they were
     if cfg.interreflection > 0:
         axis = rng.normal(size=(k, 3))
@@ -364,6 +374,11 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
         lum = lum * rng.normal(1.0, cfg.noise_sigma, size=lum.shape).astype(np.float32)
     view_spec = np.stack([np.cos(theta), np.sin(theta)], -1).astype(np.float32)
     return TrainingBatch(lum, theta, view_spec, points, *occluder, **extra, fresnel=fresnel)
+
+
+def moved_leds(rig: Rig, offset: np.ndarray) -> Rig:
+    """A copy of ``rig`` whose LEDs sit at ``positions + offset (L, 3)`` (mm, world frame)."""
+    return replace(rig, leds=replace(rig.leds, positions=rig.leds.positions + offset))
 
 
 def interreflection_term(lum: np.ndarray, theta: np.ndarray, rig: Rig, axis: np.ndarray,

@@ -28,10 +28,11 @@ SAMPLER_NAMES = {
     "max_pair_angle": {"metavar": "DEG"},
     "cluster_radius": {"metavar": "MM"},
     "led_gain_sigma": {"metavar": "SIGMA", "aliases": ["--led-gain"]},
+    "led_position_sigma": {"metavar": "MM"},
     "view_gain_sigma": {"metavar": "SIGMA", "aliases": ["--view-gain"]},
 }
 #: The sampler's domain-randomisation fields (printed by ``evaluate-model`` only when given).
-RANDOMISATION = ("led_gain_sigma", "view_gain_sigma", "interreflection", "interreflection_strength", "conductor_share",
+RANDOMISATION = ("led_gain_sigma", "led_position_sigma", "view_gain_sigma", "interreflection", "interreflection_strength", "conductor_share",
                  "conductor_fresnel", "exact_dielectric_share", "coat_share", "coat_brushed_metals",
                  "correlated_masking_share")
 #: Names of ``TrainConfig``'s options beyond the generated ones (the bounds are the fields').

@@ -30,7 +30,7 @@ LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_an
                 "interreflection": 0.0, "interreflection_strength": 0.3, "freeze_patterns": False,
                 "conductor_share": 0.0, "conductor_fresnel": "exact", "exact_dielectric_share": 0.0,
                 "coat_share": 0.0, "correlated_masking_share": 0.0,
-                "coat_brushed_metals": True}
+                "coat_brushed_metals": True, "led_position_sigma": 0.0}
 #: Readings of the regulariser (``lumimvs.model.loss.regularizer``).
 REG_KINDS = ("fro", "l1", "rows")
 
@@ -97,6 +97,10 @@ class TrainConfig:
     led_gain_sigma: float = bounded(0.0, NON_NEGATIVE)
     """LED calibration error: per-LED factors ``N(1, sigma)`` shared by a batch
     (``lumimvs.render.sampling.SamplingConfig.led_gain_sigma``; 0 = the paper's generator)."""
+
+    led_position_sigma: float = bounded(0.0, NON_NEGATIVE)
+    """Calibration error of the LED positions, mm per axis (``SamplingConfig.led_position_sigma``; 0 =
+    the paper's generator)."""
 
     view_gain_sigma: float = bounded(0.0, NON_NEGATIVE)
     """Camera gain error per view (``SamplingConfig.view_gain_sigma``; 0 = the paper's generator)."""

@@ -227,6 +227,25 @@ def test_domain_randomisation_options_match_their_formulas():
     assert clean.led_gain is None and clean.view_gain is None and clean.bounce_axis is None
 
 
+def test_led_position_jitter_renders_with_the_moved_leds():
+    """The batch's lumitexels are those of the same points lit by LEDs moved by ``led_offset``,
+    rendered by the float64 reference from a rig built by hand."""
+    from lumimvs.rig import Rig
+    from lumimvs.rig.leds import LedArray
+
+    b = sample_training_batch(RIG, 12, np.random.default_rng(3), SamplingConfig(led_position_sigma=3.0))
+    assert b.led_offset.shape == (RIG.n_leds, 3) and 2.7 < np.std(b.led_offset) < 3.3
+    leds = RIG.leds
+    moved = Rig(LedArray(leds.positions + b.led_offset, leds.normals, leds.intensities, leds.profile, leds.layout),
+                RIG.camera, RIG.turntable, RIG.working_volume, RIG.radiometric_scale)
+    for v in range(2):
+        want = render_lumitexels(b.points, moved, b.theta[:, v], backend="reference").reshape(12, -1)
+        np.testing.assert_allclose(b.lumitexels[:, v], want, rtol=1e-4, atol=1e-6 * want.max())
+        at_rig = render_lumitexels(b.points, RIG, b.theta[:, v], backend="reference").reshape(12, -1)
+        assert np.abs(at_rig - want).max() > 1e-3 * want.max()  # 3 mm moves the lumitexels
+    assert sample_training_batch(RIG, 12, np.random.default_rng(3)).led_offset is None
+
+
 def test_interreflection_lobe_averages_to_its_strength():
     rng = np.random.default_rng(0)
     lum = np.full((200, 2, RIG.n_leds), 2.0, np.float32)
