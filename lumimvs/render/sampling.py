@@ -110,6 +110,12 @@ class SamplingConfig:
     """Calibration error of the LED positions, mm (0 = none): every LED sits ``N(0, sigma^2)`` per
     axis off where the rig says, one offset per LED shared by the whole batch, and the lumitexels
     are rendered with the moved LEDs (the network still reads the rig as calibrated)."""
+    led_size: float = 0.0
+    """Side of each LED's square emitting area, mm (0 = point LEDs, the paper's generator): the
+    lumitexel is the mean over ``led_size_samples`` point LEDs spread over the square (stratified,
+    redrawn per batch), each with the LED's normal, profile and a share of its intensity."""
+    led_size_samples: int = 4
+    """Point LEDs per square emitter (a square number); the rendering costs that many times more."""
     view_gain_sigma: float = 0.0
     """Camera gain error per view (0 = none): each lumitexel (a point at one view) is multiplied by
     ``max(0, N(1, sigma))``; the two views of a pair get independent factors."""
@@ -347,8 +353,16 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
         extra["led_offset"] = rng.normal(0.0, cfg.led_position_sigma, size=(rig.n_leds, 3))
         rig = moved_leds(rig, extra["led_offset"])
     both = _concat([points, points])
-    lum = render_lumitexels(both, rig, np.concatenate([theta[:, 0], theta[:, 1]]), out=out,
-                            fresnel=None if fresnel is None else Fresnel.concat([fresnel, fresnel]), brdf=brdf)
+    both_theta = np.concatenate([theta[:, 0], theta[:, 1]])
+    both_fresnel = None if fresnel is None else Fresnel.concat([fresnel, fresnel])
+    rigs = [rig]
+    if cfg.led_size > 0:  # a square emitter: the mean of point LEDs spread over it
+        rigs = [moved_leds(rig, o) for o in led_area_offsets(rig, cfg.led_size, cfg.led_size_samples, rng)]
+    lum = render_lumitexels(both, rigs[0], both_theta, out=out, fresnel=both_fresnel, brdf=brdf)
+    for r in rigs[1:]:
+        lum += render_lumitexels(both, r, both_theta, fresnel=both_fresnel, brdf=brdf)
+    if len(rigs) > 1:
+        lum *= np.float32(1.0 / len(rigs))
     if lum.ndim == 3:
         lum = lum[:, 0]
     lum = np.stack([lum[:k], lum[k:]], axis=1)
@@ -374,6 +388,19 @@ def sample_training_batch(rig: Rig, k: int, rng: np.random.Generator, cfg: Sampl
         lum = lum * rng.normal(1.0, cfg.noise_sigma, size=lum.shape).astype(np.float32)
     view_spec = np.stack([np.cos(theta), np.sin(theta)], -1).astype(np.float32)
     return TrainingBatch(lum, theta, view_spec, points, *occluder, **extra, fresnel=fresnel)
+
+
+def led_area_offsets(rig: Rig, size: float, samples: int, rng: np.random.Generator) -> np.ndarray:
+    """``(samples, L, 3)`` offsets (mm, world) that spread every LED over the square of side ``size``
+    in its emitting plane, stratified: one uniform point in each cell of a ``n x n`` grid,
+    ``samples = n^2`` (the square's sides along tangents of the LED normal)."""
+    n = int(round(np.sqrt(samples)))
+    if n < 1 or n * n != samples:
+        raise ValueError(f"led_size_samples must be a square number (1, 4, 9, ...), got {samples}")
+    t1, t2 = _orthonormal_tangents(rig.leds.normals)
+    cell = np.stack(np.meshgrid(np.arange(n), np.arange(n), indexing="ij"), -1).reshape(-1, 1, 2)
+    uv = ((cell + rng.random((samples, rig.n_leds, 2))) / n - 0.5) * size   # (samples, L, 2)
+    return uv[..., :1] * t1 + uv[..., 1:] * t2
 
 
 def moved_leds(rig: Rig, offset: np.ndarray) -> Rig:

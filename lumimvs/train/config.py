@@ -30,7 +30,8 @@ LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_an
                 "interreflection": 0.0, "interreflection_strength": 0.3, "freeze_patterns": False,
                 "conductor_share": 0.0, "conductor_fresnel": "exact", "exact_dielectric_share": 0.0,
                 "coat_share": 0.0, "correlated_masking_share": 0.0,
-                "coat_brushed_metals": True, "led_position_sigma": 0.0}
+                "coat_brushed_metals": True, "led_position_sigma": 0.0,
+                "led_size": 0.0, "led_size_samples": 4}
 #: Readings of the regulariser (``lumimvs.model.loss.regularizer``).
 REG_KINDS = ("fro", "l1", "rows")
 
@@ -101,6 +102,12 @@ class TrainConfig:
     led_position_sigma: float = bounded(0.0, NON_NEGATIVE)
     """Calibration error of the LED positions, mm per axis (``SamplingConfig.led_position_sigma``; 0 =
     the paper's generator)."""
+
+    led_size: float = bounded(0.0, NON_NEGATIVE)
+    """Side of each LED's square emitter, mm (``SamplingConfig.led_size``; 0 = point LEDs, the paper's)."""
+
+    led_size_samples: int = bounded(4, POSITIVE_INT)
+    """Point LEDs spread over each square emitter, a square number (``SamplingConfig.led_size_samples``)."""
 
     view_gain_sigma: float = bounded(0.0, NON_NEGATIVE)
     """Camera gain error per view (``SamplingConfig.view_gain_sigma``; 0 = the paper's generator)."""
@@ -216,6 +223,8 @@ class TrainConfig:
         check_bounds(self, "<train config>")
         if self.cluster_size > self.k:
             bad("cluster_size", f"must be an integer in [1, k = {self.k}], got {self.cluster_size!r}")
+        if round(self.led_size_samples ** 0.5) ** 2 != self.led_size_samples:
+            bad("led_size_samples", f"must be a square number (1, 4, 9, ...), got {self.led_size_samples!r}")
         if self.conductor_fresnel not in ("exact", "schlick"):
             bad("conductor_fresnel", f"must be 'exact' or 'schlick', got {self.conductor_fresnel!r}")
         if not isinstance(self.freeze_patterns, bool):

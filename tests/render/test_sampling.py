@@ -246,6 +246,36 @@ def test_led_position_jitter_renders_with_the_moved_leds():
     assert sample_training_batch(RIG, 12, np.random.default_rng(3)).led_offset is None
 
 
+def test_square_leds_match_a_fine_grid_of_point_leds():
+    """``led_size``: a batch lit by 40 mm square LEDs (the lite rig's pitch; 16 stratified samples
+    each) against the same points lit by a 12 x 12 grid of point LEDs over each square, with the
+    tangents built here; point LEDs are 15 % off on these glossy points."""
+    from lumimvs.rig import Rig
+    from lumimvs.rig.leds import LedArray
+
+    smooth = dict(alpha_range=(0.05, 0.2), working_volume=((-20, -20, 20), (20, 20, 60)))
+    cfg = SamplingConfig(led_size=40.0, led_size_samples=16, **smooth)
+    b = sample_training_batch(RIG, 10, np.random.default_rng(2), cfg)
+    point = sample_training_batch(RIG, 10, np.random.default_rng(2), SamplingConfig(**smooth))
+    np.testing.assert_array_equal(b.points.position, point.points.position)
+    leds, g = RIG.leds, 12
+    n = leds.normals
+    t1 = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(n, t1)
+    u = ((np.arange(g) + 0.5) / g - 0.5) * 40.0
+    grid = [leds.positions + a * t1 + c * t2 for a in u for c in u]
+    fine = Rig(LedArray(np.concatenate(grid), np.tile(n, (g * g, 1)), np.tile(leds.intensities / g**2, g * g), leds.profile),
+               RIG.camera, RIG.turntable, RIG.working_volume, RIG.radiometric_scale)
+    for v in range(2):
+        want = render_lumitexels(b.points, fine, b.theta[:, v], backend="reference").reshape(10, g * g, -1).sum(1)
+        rel = np.linalg.norm(b.lumitexels[:, v] - want, axis=1) / np.linalg.norm(want, axis=1)
+        rel_point = np.linalg.norm(point.lumitexels[:, v] - want, axis=1) / np.linalg.norm(want, axis=1)
+        assert np.median(rel) < 0.04 and np.median(rel) < 0.3 * np.median(rel_point), (rel, rel_point)
+    with pytest.raises(ValueError, match="square number"):
+        sample_training_batch(RIG, 4, np.random.default_rng(2), SamplingConfig(led_size=5.0, led_size_samples=3))
+
+
 def test_interreflection_lobe_averages_to_its_strength():
     rng = np.random.default_rng(0)
     lum = np.full((200, 2, RIG.n_leds), 2.0, np.float32)
