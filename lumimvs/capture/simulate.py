@@ -259,9 +259,12 @@ def run(cfg: SimulateConfig, out: str | Path, overwrite: bool = False, progress:
         old = cap.extra.get("simulation") or {}
         check_same_settings(out / CAPTURE_JSON, old.get("config", {}), sim_doc["config"], ignore=("chunk",),
                             later=_LATER_FIELDS)
-        for s in sets:  # "model" names the weights only by folder: a retrained model is other photos
-            had = cap.pattern_set(s.name).meta.get("weights_sha256") if cap.has_set(s.name) else None
-            if had is not None and had != s.meta.get("weights_sha256"):
+        for s in sets:  # "model" names the weights only by folder: a retrained model is other photos,
+            # unless it has the same patterns (a --freeze-patterns fine-tune), whose photos are these
+            meta = cap.pattern_set(s.name).meta if cap.has_set(s.name) else {}
+            had = meta.get("weights_sha256")
+            same = meta.get("patterns_sha256") is not None and meta["patterns_sha256"] == s.meta.get("patterns_sha256")
+            if had is not None and had != s.meta.get("weights_sha256") and not same:
                 raise LumimvsError(f"{out / CAPTURE_JSON}: made with other settings (its {s.name!r} photos show the "
                                    f"patterns of model weights {had[:12]}, {s.meta.get('model')} now has "
                                    f"{str(s.meta.get('weights_sha256'))[:12]}); pass --overwrite to replace it or choose another --out")

@@ -8,6 +8,7 @@ from helpers import SMALL_CAPTURE as SMALL
 from lumimvs.capture.format import load_capture
 from lumimvs.capture.scenes import load_scene
 from lumimvs.capture.simulate import SimulateConfig, build_pattern_sets, render_view, run
+from lumimvs.errors import LumimvsError
 from lumimvs.model import FeatureNet, NetworkConfig, save_model
 from lumimvs.render import SurfacePoints, render_lumitexels
 from lumimvs.rig import get_preset, rotation_z
@@ -111,6 +112,31 @@ def test_rebuilt_measurements_equal_pattern_layer(tmp_path):
     ok = scale[:, 0, 0] > 1e-6
     assert ok.sum() > 300
     assert np.max(np.abs(got - expected)[ok] / scale[ok]) < 1e-5
+
+
+def test_resume_takes_a_model_with_the_same_patterns_and_refuses_other_patterns(tmp_path):
+    """The capture's 'model' photos are those of its patterns: a model folder now holding a
+    fine-tune with the same pattern layers resumes the capture, one with other patterns does not."""
+    rig = get_preset("lightstage-lite")
+    torch.manual_seed(0)
+    net = FeatureNet(NetworkConfig(n_leds=rig.n_leds))
+    card = {"rig_fingerprint": rig.fingerprint()}
+    save_model(net, tmp_path / "model", card)
+    cfg = SimulateConfig(scene="glossy-blob", patterns=("model",), model=str(tmp_path / "model"), **{**SMALL, "views": 2})
+    out = tmp_path / "cap"
+    run(cfg, out, progress=False)
+    photo = next((out / "views" / "01").glob("pattern_00_pos*"))
+    written = photo.stat().st_mtime_ns
+    with torch.no_grad():
+        next(net.sensitive_mlp.parameters()).mul_(1.5)            # another model, the same patterns
+    save_model(net, tmp_path / "model", card, overwrite=True)
+    run(cfg, out, progress=False)
+    assert photo.stat().st_mtime_ns == written                    # resumed: nothing re-rendered
+    with torch.no_grad():
+        net.sensitive_patterns.weight[0, 0] += 1e-3
+    save_model(net, tmp_path / "model", card, overwrite=True)
+    with pytest.raises(LumimvsError, match="show the patterns of model weights"):
+        run(cfg, out, progress=False)
 
 
 def test_gt_depth_reprojects_between_views(small_capture):
