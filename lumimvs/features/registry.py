@@ -24,6 +24,7 @@ BUILTIN = (
     "lumimvs.features.methods.fullon",
     "lumimvs.features.methods.albedo_normal",
     "lumimvs.features.methods.oracle",
+    "lumimvs.adapt.method",  # adapted-features: a model of `reconstruct --adapt`, usable by name like the others
 )
 """The modules of the built-in methods, in the order the command line lists them."""
 

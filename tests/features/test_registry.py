@@ -3,6 +3,8 @@ through ``lumimvs reconstruct`` with nothing else changed."""
 
 import importlib
 import json
+import subprocess
+import sys
 
 import pytest
 
@@ -28,6 +30,14 @@ def gradient():
     register(module.GradientMagnitude)  # again after an earlier test's unregister (the same class: allowed)
     yield module.GradientMagnitude
     unregister("test-gradient")
+
+
+def test_adapted_features_is_known_without_importing_the_adaptation():
+    """A fresh process: ``reconstruct --method adapted-features --model REC/adapt/round_N/model``
+    must not depend on someone having imported ``lumimvs.adapt`` first."""
+    code = "from lumimvs.features.registry import method_names; print(','.join(method_names()))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().split(",") == ["features", "fullon", "albedo-normal", "oracle", "adapted-features"]
 
 
 def test_builtin_methods_and_their_properties():
