@@ -34,9 +34,9 @@ SAMPLER_NAMES = {
     "view_gain_sigma": {"metavar": "SIGMA", "aliases": ["--view-gain"]},
 }
 #: The sampler's domain-randomisation fields (printed by ``evaluate-model`` only when given).
-RANDOMISATION = ("led_gain_sigma", "led_position_sigma", "led_size", "led_size_samples", "view_gain_sigma", "interreflection", "interreflection_strength", "conductor_share",
-                 "conductor_fresnel", "exact_dielectric_share", "coat_share", "coat_brushed_metals",
-                 "correlated_masking_share")
+RANDOMISATION = ("led_gain_sigma", "led_position_sigma", "led_size", "led_size_samples", "view_gain_sigma",
+                 "interreflection", "interreflection_strength", "conductor_share", "conductor_fresnel",
+                 "exact_dielectric_share", "coat_share", "coat_brushed_metals", "correlated_masking_share")
 #: Names of ``TrainConfig``'s options beyond the generated ones (the bounds are the fields').
 TRAIN_NAMES = {
     **SAMPLER_NAMES,
