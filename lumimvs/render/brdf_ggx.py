@@ -104,7 +104,7 @@ class Ggx(Brdf):
         return {"rho_d": rho_d, "rho_s": rho_s, "alpha_x": alpha[:, 0], "alpha_y": alpha[:, 1]}, fresnel
 
 
-def draw_fresnel(rng: np.random.Generator, cfg, rho_d, rho_s, alpha, brushed=None) -> Fresnel:
+def draw_fresnel(rng: np.random.Generator, cfg, rho_d, rho_s, alpha, brushed) -> Fresnel:
     """The Fresnel options of ``cfg`` (a ``SamplingConfig``): redraw a share of the materials
     ``rho_d, rho_s (k,)``, ``alpha (k, 2)`` as conductors (in place), give a share of the others an
     exact dielectric, a share of those neither conductors nor brushed metals (``brushed (k,)``
@@ -131,7 +131,7 @@ def draw_fresnel(rng: np.random.Generator, cfg, rho_d, rho_s, alpha, brushed=Non
     if cfg.coat_share > 0:  # drawn last, and only when on: the other options keep their streams
         plastic = ~metal & (rng.random(k) < cfg.coat_share)
         ior = rng.uniform(*cfg.dielectric_ior_range, size=int(plastic.sum()))
-        if brushed is not None and not cfg.coat_brushed_metals:  # the same draws either way
+        if not cfg.coat_brushed_metals:  # the same draws either way
             ior, plastic = ior[~brushed[plastic]], plastic & ~brushed
         fresnel.eta[plastic], fresnel.coat[plastic] = ior, True
     if cfg.correlated_masking_share > 0:

@@ -36,9 +36,9 @@ def resolve_rig(spec):
 #: ``noise_sigma`` is not: the training noise goes to the network). ``lumimvs.adapt`` reads a
 #: model's generator distribution from its card by the same list.
 SAMPLING_FIELDS = ("occlusion", "metal_share", "max_pair_angle", "cluster_size", "cluster_radius", "led_gain_sigma",
-                   "led_position_sigma", "led_size", "led_size_samples", "view_gain_sigma", "interreflection", "interreflection_strength", "conductor_share",
-                   "conductor_fresnel", "exact_dielectric_share", "coat_share", "coat_brushed_metals",
-                   "correlated_masking_share")
+                   "led_position_sigma", "led_size", "led_size_samples", "view_gain_sigma", "interreflection",
+                   "interreflection_strength", "conductor_share", "conductor_fresnel", "exact_dielectric_share",
+                   "coat_share", "coat_brushed_metals", "correlated_masking_share")
 
 
 def sampling_config(cfg: TrainConfig) -> SamplingConfig:
