@@ -1,0 +1,148 @@
+"""How well a view's matching cost pins the true depth: a depth sweep at the ground-truth planes.
+
+At a grid of ground-truth pixels of a simulated capture, the PatchMatch cost of the reconstruction
+(its feature maps, masks, source views and cost settings) is evaluated for the true plane moved
+along the camera axis by a set of offsets, and the offset with the lowest cost is kept. The share of
+pixels whose best offset is within ``tau`` of zero says how often the cost alone puts the surface
+in the right place; ``chance`` is that share for a cost that knows nothing (the share of the
+offsets within ``tau``). Unlike the reconstruction's accuracy it does not depend on PatchMatch's
+random search, propagation and filters, and it needs feature maps only, not depth maps
+(docs/results.md, "The matching cost at the true surface").
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lumimvs.errors import FormatError, LumimvsError
+from lumimvs.mvs.config import PatchMatchConfig
+from lumimvs.mvs.context import PatchContext
+from lumimvs.mvs.geometry import select_source_views
+from lumimvs.mvs.patchmatch import hypothesis_costs
+
+
+@dataclass
+class CostSweepConfig:
+    """Where the cost is swept and what counts as a hit."""
+
+    max_offset: float = 6.0
+    """Largest depth offset (mm) from the true plane, each way."""
+    offset_step: float = 0.25
+    """Step (mm) between the offsets."""
+    tau: float = 1.0
+    """A pixel is a hit when its lowest-cost offset is at most this far (mm) from zero."""
+    stride: int = 6
+    """Every ``stride``-th pixel in both directions is swept."""
+    view_step: int = 2
+    """Every ``view_step``-th view is a reference view."""
+
+    def offsets(self) -> np.ndarray:
+        n = int(round(self.max_offset / self.offset_step))
+        return np.arange(-n, n + 1) * self.offset_step
+
+    def validate(self) -> None:
+        for name in ("max_offset", "offset_step", "tau"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not (0 < v < float("inf")):
+                raise LumimvsError(f"CostSweepConfig.{name}: must be a finite number > 0, got {v!r}")
+        for name in ("stride", "view_step"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise LumimvsError(f"CostSweepConfig.{name}: must be an integer >= 1, got {v!r}")
+        if self.offset_step > self.max_offset:
+            raise LumimvsError(f"CostSweepConfig.offset_step: {self.offset_step} is larger than max_offset {self.max_offset}")
+
+
+def sweep_view(images: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], K, cams_from_object, ref: int,
+               gt_depth: np.ndarray, gt_normal_cam: np.ndarray, pm: PatchMatchConfig, cfg: CostSweepConfig) -> np.ndarray:
+    """The lowest-cost offset (mm) of every swept pixel of view ``ref`` (``(P,)``).
+
+    ``images``: per view ``(C, H, W)`` feature maps; ``masks``: per view ``(H, W)`` bool;
+    ``gt_depth``: ``(H, W)`` camera-z depth of view ``ref`` (0 off the object); ``gt_normal_cam``:
+    ``(H, W, 3)`` its normals in the camera frame. Pixels outside the mask or the ground truth are
+    not swept. The sources are the reconstruction's (``select_source_views``)."""
+    sources = select_source_views(cams_from_object, ref, pm.num_source_views, pm.min_triangulation_angle)
+    if not sources:
+        raise LumimvsError(f"cost sweep: view {ref} has no source views")
+    ctx = PatchContext(list(images), K, cams_from_object, ref, sources, pm, list(masks))
+    keep = (np.asarray(gt_depth) > 0) & masks[ref].cpu().numpy()
+    grid = np.zeros_like(keep)
+    grid[::cfg.stride, ::cfg.stride] = True
+    y, x = np.nonzero(keep & grid)
+    if len(y) == 0:
+        return np.zeros(0)
+    dev, dt = ctx.device, ctx.dtype
+    off = torch.as_tensor(cfg.offsets(), dtype=dt, device=dev)
+    depth = torch.as_tensor(gt_depth[y, x], dtype=dt, device=dev)[None] + off[:, None]        # (M, P)
+    normal = torch.as_tensor(gt_normal_cam[y, x], dtype=dt, device=dev)
+    normal = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    normal = normal[None].expand(len(off), -1, -1).contiguous()                                 # (M, P, 3)
+    with torch.no_grad():
+        costs = hypothesis_costs(ctx, torch.as_tensor(y, device=dev), torch.as_tensor(x, device=dev), depth, normal)
+    return off[costs.argmin(0)].cpu().numpy().astype(np.float64)
+
+
+def summarize(best: np.ndarray, cfg: CostSweepConfig) -> dict:
+    """``{"hit_rate", "chance", "median_abs_offset", "pixels"}`` of the lowest-cost offsets ``best``."""
+    off = cfg.offsets()
+    best = np.asarray(best, np.float64)
+    return {"hit_rate": float(np.mean(np.abs(best) <= cfg.tau + 1e-9)) if len(best) else float("nan"),
+            "chance": float(np.mean(np.abs(off) <= cfg.tau + 1e-9)),
+            "median_abs_offset": float(np.median(np.abs(best))) if len(best) else float("nan"),
+            "pixels": int(len(best))}
+
+
+def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | None = None, device: str = "cpu",
+        progress: bool = False) -> dict:
+    """The sweep of a finished reconstruction (``REC/features``, ``REC/masks``, ``REC/reconstruct.json``)
+    of a simulated capture (``gt/views/NN/depth.npy``, ``normal.npy``): ``summarize``'s numbers, per
+    view too, and the cost settings used."""
+    from lumimvs.capture.format import load_capture
+    from lumimvs.mvs.geometry import cams_from_object
+    from lumimvs.pipeline import load_feature_maps
+
+    cfg = cfg or CostSweepConfig()
+    cfg.validate()
+    rec = Path(rec_dir)
+    doc_path = rec / "reconstruct.json"
+    if not doc_path.is_file():
+        raise FormatError(doc_path, None, "no such file (the reconstruction is not finished)")
+    pm_doc = json.loads(doc_path.read_text()).get("patchmatch")
+    if not isinstance(pm_doc, dict):
+        raise FormatError(doc_path, None, "no 'patchmatch' settings")
+    pm = PatchMatchConfig(**pm_doc)
+    if pm.mean_sigma is None:
+        raise FormatError(doc_path, None, "'patchmatch.mean_sigma' is not resolved (written by an older lumimvs?)")
+    capture = load_capture(capture_dir)
+    V = capture.num_views
+    images, masks = load_feature_maps(rec, V, torch.device(device))
+    cams = cams_from_object(capture)
+    K = capture.rig.camera.K
+    views = list(range(0, V, cfg.view_step))
+    if progress:
+        from tqdm import tqdm
+
+        views = tqdm(views, desc="cost sweep", unit="view")
+    per_view, allbest = {}, []
+    for v in views:
+        gt = capture.root / "gt" / "views" / f"{v:02d}"
+        for name in ("depth.npy", "normal.npy"):
+            if not (gt / name).is_file():
+                raise FormatError(gt / name, None, "no such file: the capture has no ground truth (only simulated captures do)")
+        depth = np.load(gt / "depth.npy")
+        normal = np.load(gt / "normal.npy") @ np.asarray(cams[v])[:3, :3].T  # object -> camera frame
+        if depth.shape != tuple(images[v].shape[1:]):
+            raise FormatError(gt / "depth.npy", None, f"{depth.shape} for {tuple(images[v].shape[1:])} feature maps")
+        best = sweep_view(images, masks, K, cams, v, depth, normal, pm, cfg)
+        per_view[v] = summarize(best, cfg)["hit_rate"]
+        allbest.append(best)
+    out = summarize(np.concatenate(allbest), cfg)
+    out.update(per_view={f"{v:02d}": r for v, r in per_view.items()}, rec=str(rec), capture=str(capture.root),
+               settings={k: getattr(cfg, k) for k in ("max_offset", "offset_step", "tau", "stride", "view_step")})
+    return out

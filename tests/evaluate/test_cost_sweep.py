@@ -1,0 +1,102 @@
+"""The depth sweep at ground-truth planes: a textured sphere pins its depth, noise does not, and a
+wrong ground truth shows as the offset it is wrong by."""
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from lumimvs.errors import FormatError, LumimvsError
+from lumimvs.evaluate.cost_sweep import CostSweepConfig, run, summarize, sweep_view
+from lumimvs.mvs.config import PatchMatchConfig
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "mvs"))
+from mvs_scenes import Texture, render, sphere_intersector  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    """A 4-channel textured sphere (r = 50 mm) in 12 turntable views at 128 x 94, and its footprint (mm / px)."""
+    from lumimvs.rig import Turntable, get_preset
+
+    rig = get_preset("lightstage-paper", scale=0.125)
+    cam = rig.camera.scaled(0.25)
+    tt = Turntable.uniform(12)
+    cams = [cam.cam_from_world @ tt.world_from_object(i) for i in range(12)]
+    tex = Texture(np.random.default_rng(0), 4, period=(6, 14))  # a few pixels: sharp enough to pin the depth
+    views = [render(cam.K, T, cam.width, cam.height, sphere_intersector([0.0, 0.0, 45.0], 50.0), tex) for T in cams]
+    foot = float(np.median(views[0][1][views[0][1] > 0])) / cam.K[0, 0]
+    return {"K": cam.K, "cams": cams, "views": views, "footprint": foot}
+
+
+def _sweep(s, images, depth_shift=0.0, stride=3):
+    foot = s["footprint"]
+    cfg = CostSweepConfig(max_offset=6 * foot, offset_step=0.5 * foot, tau=foot, stride=stride)
+    masks = [torch.from_numpy(v[3]) for v in s["views"]]
+    # a small window: at 2.2 mm a pixel, the default 11 px window would span a quarter of the sphere,
+    # whose curvature then moves the best plane behind the tangent one
+    pm = PatchMatchConfig(mean_sigma=0.5, num_source_views=4, window_radius=2)
+    best = []
+    for r in (0, 5):
+        _, depth, normal, hit = s["views"][r]
+        d = np.where(hit, depth + depth_shift * foot, 0.0)
+        best.append(sweep_view(images, masks, s["K"], s["cams"], r, d, normal.transpose(1, 2, 0), pm, cfg))
+    return np.concatenate(best), cfg
+
+
+def test_a_textured_surface_puts_the_cost_minimum_at_the_true_depth(sphere):
+    with torch.no_grad():
+        best, cfg = _sweep(sphere, [v[0] for v in sphere["views"]])
+    out = summarize(best, cfg)
+    assert out["pixels"] > 300
+    assert out["hit_rate"] > 0.7 > 3 * out["chance"]  # the misses are oblique pixels near the silhouette
+    assert out["median_abs_offset"] == 0.0
+
+
+def test_features_that_differ_in_every_view_score_chance(sphere):
+    g = torch.Generator().manual_seed(3)
+    noise = [torch.rand(v[0].shape, generator=g) for v in sphere["views"]]
+    best, cfg = _sweep(sphere, noise)
+    out = summarize(best, cfg)
+    assert abs(out["hit_rate"] - out["chance"]) < 0.08, out
+
+
+def test_a_ground_truth_that_is_too_deep_shows_as_that_offset(sphere):
+    best, cfg = _sweep(sphere, [v[0] for v in sphere["views"]], depth_shift=3.0)
+    assert np.median(best) == pytest.approx(-3 * sphere["footprint"])
+    assert summarize(best, cfg)["hit_rate"] < 0.1
+
+
+def test_summarize_counts_the_offsets_within_tau():
+    cfg = CostSweepConfig(max_offset=2.0, offset_step=0.5, tau=0.5)
+    assert list(cfg.offsets()) == [-2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0]
+    out = summarize(np.array([0.0, 0.5, -1.0, 2.0]), cfg)
+    assert out == {"hit_rate": 0.5, "chance": 3 / 9, "median_abs_offset": 0.75, "pixels": 4}
+
+
+@pytest.mark.parametrize("field, value", [("tau", 0), ("stride", 0), ("offset_step", 7.0), ("max_offset", float("inf"))])
+def test_bad_settings_name_the_field(field, value):
+    with pytest.raises(LumimvsError, match=field):
+        CostSweepConfig(**{field: value}).validate()
+
+
+def test_run_on_a_reconstruction_and_its_errors(small_rec, tmp_path):
+    cap, rec = small_rec
+    doc = json.loads((cap / "capture.json").read_text())
+    foot = 2.0  # mm: about a pixel of these 123 x 90 views
+    cfg = CostSweepConfig(max_offset=6 * foot, offset_step=foot / 2, tau=foot, stride=2, view_step=3)
+    out = run(rec, cap, cfg)
+    assert sorted(out["per_view"]) == [f"{v:02d}" for v in range(0, len(doc["views"]), 3)]
+    assert out["pixels"] > 100
+    assert out["hit_rate"] > 2 * out["chance"]  # full-on photos of a painted object pin the depth
+    bare = tmp_path / "CAP"
+    shutil.copytree(cap, bare)
+    shutil.rmtree(bare / "gt")
+    with pytest.raises(FormatError, match="depth.npy"):
+        run(rec, bare, cfg)
+    with pytest.raises(FormatError, match="reconstruct.json"):
+        run(tmp_path, cap, cfg)
