@@ -2,7 +2,8 @@
 
 ``lumimvs.evaluate.cost_sweep``: at a grid of ground-truth pixels, the PatchMatch cost of each
 reconstruction's feature maps at the true plane moved by -6..6 mm in 0.25 mm steps; a hit is a
-lowest cost within ``--tau`` of the truth. Next to it, the reconstruction's own accuracy and
+lowest cost within ``--tau`` of the truth; the median cost at the truth (high: the features differ
+between views) and beyond ``--tau`` (close to it: the cost is flat along the ray). Next to it, the reconstruction's own accuracy and
 completeness at ``--tau`` where ``lumimvs evaluate`` or ``benchmarks/quality.py`` left a
 ``metrics.json``. Numbers: docs/results.md, "The matching cost at the true surface".
 
@@ -56,9 +57,10 @@ def main() -> None:
         out = run(rec, args.gt, cfg)
         rows.append({"rec": str(rec), "pixels": out["pixels"], "hit rate %": round(100 * out["hit_rate"], 2),
                      "chance %": round(100 * out["chance"], 2), "median |offset| mm": out["median_abs_offset"],
+                     "cost at truth": round(out["cost_at_truth"], 3), "cost elsewhere": round(out["cost_elsewhere"], 3),
                      **reconstruction_metrics(rec, args.tau), "s": round(time.perf_counter() - t0, 1),
                      "per_view": out["per_view"]})
-    print_table(rows, ["rec", "pixels", "hit rate %", "chance %", "median |offset| mm", "accuracy", "completeness", "s"])
+    print_table(rows, ["rec", "pixels", "hit rate %", "chance %", "median |offset| mm", "cost at truth", "cost elsewhere", "accuracy", "completeness", "s"])
     finish("cost_sweep", {"capture": str(args.gt), "settings": out["settings"], "rows": rows})
 
 

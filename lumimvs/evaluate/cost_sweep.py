@@ -61,7 +61,7 @@ class CostSweepConfig:
 
 def sweep_view(images: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], K, cams_from_object, ref: int,
                gt_depth: np.ndarray, gt_normal_cam: np.ndarray, pm: PatchMatchConfig, cfg: CostSweepConfig) -> np.ndarray:
-    """The lowest-cost offset (mm) of every swept pixel of view ``ref`` (``(P,)``).
+    """``(M, P)``: the cost of each of the ``M`` offsets (``cfg.offsets()``) at every swept pixel of view ``ref``.
 
     ``images``: per view ``(C, H, W)`` feature maps; ``masks``: per view ``(H, W)`` bool;
     ``gt_depth``: ``(H, W)`` camera-z depth of view ``ref`` (0 off the object); ``gt_normal_cam``:
@@ -75,34 +75,46 @@ def sweep_view(images: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], K,
     grid = np.zeros_like(keep)
     grid[::cfg.stride, ::cfg.stride] = True
     y, x = np.nonzero(keep & grid)
+    off = cfg.offsets()
     if len(y) == 0:
-        return np.zeros(0)
+        return np.zeros((len(off), 0))
     dev, dt = ctx.device, ctx.dtype
-    off = torch.as_tensor(cfg.offsets(), dtype=dt, device=dev)
-    depth = torch.as_tensor(gt_depth[y, x], dtype=dt, device=dev)[None] + off[:, None]        # (M, P)
+    depth = torch.as_tensor(gt_depth[y, x], dtype=dt, device=dev)[None] + torch.as_tensor(off, dtype=dt, device=dev)[:, None]
     normal = torch.as_tensor(gt_normal_cam[y, x], dtype=dt, device=dev)
     normal = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     normal = normal[None].expand(len(off), -1, -1).contiguous()                                 # (M, P, 3)
     with torch.no_grad():
         costs = hypothesis_costs(ctx, torch.as_tensor(y, device=dev), torch.as_tensor(x, device=dev), depth, normal)
-    return off[costs.argmin(0)].cpu().numpy().astype(np.float64)
+    return costs.cpu().numpy().astype(np.float64)
 
 
-def summarize(best: np.ndarray, cfg: CostSweepConfig) -> dict:
-    """``{"hit_rate", "chance", "median_abs_offset", "pixels"}`` of the lowest-cost offsets ``best``."""
+def summarize(costs: np.ndarray, cfg: CostSweepConfig) -> dict:
+    """What the costs ``(M, P)`` of ``sweep_view`` say, as medians over the pixels:
+
+    ``hit_rate`` (share of pixels whose lowest-cost offset is within ``tau``), ``chance`` (the share
+    of the offsets within ``tau``), ``median_abs_offset`` (of the lowest-cost offsets),
+    ``cost_at_truth`` (the cost at offset 0: high when the features differ between views) and
+    ``cost_elsewhere`` (the median cost of the offsets beyond ``tau``: close to ``cost_at_truth``
+    when the cost is flat along the ray), ``pixels``."""
     off = cfg.offsets()
-    best = np.asarray(best, np.float64)
-    return {"hit_rate": float(np.mean(np.abs(best) <= cfg.tau + 1e-9)) if len(best) else float("nan"),
-            "chance": float(np.mean(np.abs(off) <= cfg.tau + 1e-9)),
-            "median_abs_offset": float(np.median(np.abs(best))) if len(best) else float("nan"),
-            "pixels": int(len(best))}
+    costs = np.asarray(costs, np.float64).reshape(len(off), -1)
+    near = np.abs(off) <= cfg.tau + 1e-9
+    best = off[costs.argmin(0)] if costs.shape[1] else np.zeros(0)
+    nan = float("nan")
+    some = costs.shape[1] > 0
+    return {"hit_rate": float(np.mean(np.abs(best) <= cfg.tau + 1e-9)) if some else nan,
+            "chance": float(near.mean()),
+            "median_abs_offset": float(np.median(np.abs(best))) if some else nan,
+            "cost_at_truth": float(np.median(costs[len(off) // 2])) if some else nan,
+            "cost_elsewhere": float(np.median(np.median(costs[~near], 0))) if some else nan,
+            "pixels": int(costs.shape[1])}
 
 
 def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | None = None, device: str = "cpu",
         progress: bool = False) -> dict:
     """The sweep of a finished reconstruction (``REC/features``, ``REC/masks``, ``REC/reconstruct.json``)
-    of a simulated capture (``gt/views/NN/depth.npy``, ``normal.npy``): ``summarize``'s numbers, per
-    view too, and the cost settings used."""
+    of a simulated capture (``gt/views/NN/depth.npy``, ``normal.npy``): ``summarize``'s numbers, the
+    hit rate per view, and the sweep's settings."""
     from lumimvs.capture.format import load_capture
     from lumimvs.mvs.geometry import cams_from_object
     from lumimvs.pipeline import load_feature_maps
@@ -129,7 +141,7 @@ def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | Non
         from tqdm import tqdm
 
         views = tqdm(views, desc="cost sweep", unit="view")
-    per_view, allbest = {}, []
+    per_view, every = {}, []
     for v in views:
         gt = capture.root / "gt" / "views" / f"{v:02d}"
         for name in ("depth.npy", "normal.npy"):
@@ -139,10 +151,10 @@ def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | Non
         normal = np.load(gt / "normal.npy") @ np.asarray(cams[v])[:3, :3].T  # object -> camera frame
         if depth.shape != tuple(images[v].shape[1:]):
             raise FormatError(gt / "depth.npy", None, f"{depth.shape} for {tuple(images[v].shape[1:])} feature maps")
-        best = sweep_view(images, masks, K, cams, v, depth, normal, pm, cfg)
-        per_view[v] = summarize(best, cfg)["hit_rate"]
-        allbest.append(best)
-    out = summarize(np.concatenate(allbest), cfg)
+        costs = sweep_view(images, masks, K, cams, v, depth, normal, pm, cfg)
+        per_view[v] = summarize(costs, cfg)["hit_rate"]
+        every.append(costs)
+    out = summarize(np.concatenate(every, axis=1), cfg)
     out.update(per_view={f"{v:02d}": r for v, r in per_view.items()}, rec=str(rec), capture=str(capture.root),
                settings={k: getattr(cfg, k) for k in ("max_offset", "offset_step", "tau", "stride", "view_step")})
     return out

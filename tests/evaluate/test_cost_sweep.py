@@ -40,42 +40,48 @@ def _sweep(s, images, depth_shift=0.0, stride=3):
     # a small window: at 2.2 mm a pixel, the default 11 px window would span a quarter of the sphere,
     # whose curvature then moves the best plane behind the tangent one
     pm = PatchMatchConfig(mean_sigma=0.5, num_source_views=4, window_radius=2)
-    best = []
+    costs = []
     for r in (0, 5):
         _, depth, normal, hit = s["views"][r]
         d = np.where(hit, depth + depth_shift * foot, 0.0)
-        best.append(sweep_view(images, masks, s["K"], s["cams"], r, d, normal.transpose(1, 2, 0), pm, cfg))
-    return np.concatenate(best), cfg
+        costs.append(sweep_view(images, masks, s["K"], s["cams"], r, d, normal.transpose(1, 2, 0), pm, cfg))
+    return np.concatenate(costs, axis=1), cfg
 
 
 def test_a_textured_surface_puts_the_cost_minimum_at_the_true_depth(sphere):
-    with torch.no_grad():
-        best, cfg = _sweep(sphere, [v[0] for v in sphere["views"]])
-    out = summarize(best, cfg)
+    costs, cfg = _sweep(sphere, [v[0] for v in sphere["views"]])
+    out = summarize(costs, cfg)
     assert out["pixels"] > 300
     assert out["hit_rate"] > 0.7 > 3 * out["chance"]  # the misses are oblique pixels near the silhouette
     assert out["median_abs_offset"] == 0.0
+    assert out["cost_at_truth"] < 0.2 * out["cost_elsewhere"]
 
 
 def test_features_that_differ_in_every_view_score_chance(sphere):
     g = torch.Generator().manual_seed(3)
     noise = [torch.rand(v[0].shape, generator=g) for v in sphere["views"]]
-    best, cfg = _sweep(sphere, noise)
-    out = summarize(best, cfg)
+    costs, cfg = _sweep(sphere, noise)
+    out = summarize(costs, cfg)
     assert abs(out["hit_rate"] - out["chance"]) < 0.08, out
+    assert out["cost_at_truth"] == pytest.approx(out["cost_elsewhere"], rel=0.1)  # flat along the ray
 
 
 def test_a_ground_truth_that_is_too_deep_shows_as_that_offset(sphere):
-    best, cfg = _sweep(sphere, [v[0] for v in sphere["views"]], depth_shift=3.0)
+    costs, cfg = _sweep(sphere, [v[0] for v in sphere["views"]], depth_shift=3.0)
+    best = cfg.offsets()[costs.argmin(0)]
     assert np.median(best) == pytest.approx(-3 * sphere["footprint"])
-    assert summarize(best, cfg)["hit_rate"] < 0.1
+    assert summarize(costs, cfg)["hit_rate"] < 0.1
 
 
-def test_summarize_counts_the_offsets_within_tau():
+def test_summarize_by_hand():
     cfg = CostSweepConfig(max_offset=2.0, offset_step=0.5, tau=0.5)
-    assert list(cfg.offsets()) == [-2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0]
-    out = summarize(np.array([0.0, 0.5, -1.0, 2.0]), cfg)
-    assert out == {"hit_rate": 0.5, "chance": 3 / 9, "median_abs_offset": 0.75, "pixels": 4}
+    off = cfg.offsets()
+    assert list(off) == [-2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0]
+    # four pixels whose costs are lowest at offsets 0, 0.5, -1 and 2: |offset - best| + 1
+    costs = np.abs(off[:, None] - np.array([0.0, 0.5, -1.0, 2.0])[None]) + 1
+    out = summarize(costs, cfg)
+    assert out == {"hit_rate": 0.5, "chance": 3 / 9, "median_abs_offset": 0.75, "cost_at_truth": 1.75,
+                   "cost_elsewhere": 2.5, "pixels": 4}  # per pixel 2.5, 2.5, 2.5, 3
 
 
 @pytest.mark.parametrize("field, value", [("tau", 0), ("stride", 0), ("offset_step", 7.0), ("max_offset", float("inf"))])
