@@ -110,12 +110,12 @@ def summarize(costs: np.ndarray, cfg: CostSweepConfig) -> dict:
             "pixels": int(costs.shape[1])}
 
 
-def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | None = None, device: str = "cpu",
-        progress: bool = False) -> dict:
+def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | None = None, device: str = "cpu") -> dict:
     """The sweep of a finished reconstruction (``REC/features``, ``REC/masks``, ``REC/reconstruct.json``)
     of a simulated capture (``gt/views/NN/depth.npy``, ``normal.npy``): ``summarize``'s numbers, the
     hit rate per view, and the sweep's settings."""
     from lumimvs.capture.format import load_capture
+    from lumimvs.io.provenance import file_sha256
     from lumimvs.mvs.geometry import cams_from_object
     from lumimvs.pipeline import load_feature_maps
 
@@ -125,24 +125,23 @@ def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | Non
     doc_path = rec / "reconstruct.json"
     if not doc_path.is_file():
         raise FormatError(doc_path, None, "no such file (the reconstruction is not finished)")
-    pm_doc = json.loads(doc_path.read_text()).get("patchmatch")
+    doc = json.loads(doc_path.read_text())
+    pm_doc = doc.get("patchmatch")
     if not isinstance(pm_doc, dict):
         raise FormatError(doc_path, None, "no 'patchmatch' settings")
     pm = PatchMatchConfig(**pm_doc)
     if pm.mean_sigma is None:
         raise FormatError(doc_path, None, "'patchmatch.mean_sigma' is not resolved (written by an older lumimvs?)")
     capture = load_capture(capture_dir)
+    made = ((doc.get("made_from") or {}).get("capture") or {}).get("capture_json_sha256")
+    if made is not None and made != file_sha256(capture.root / "capture.json"):
+        raise LumimvsError(f"{rec}: reconstructs another capture than {capture.root} (its capture.json differs)")
     V = capture.num_views
     images, masks = load_feature_maps(rec, V, torch.device(device))
     cams = cams_from_object(capture)
     K = capture.rig.camera.K
-    views = list(range(0, V, cfg.view_step))
-    if progress:
-        from tqdm import tqdm
-
-        views = tqdm(views, desc="cost sweep", unit="view")
     per_view, every = {}, []
-    for v in views:
+    for v in range(0, V, cfg.view_step):
         gt = capture.root / "gt" / "views" / f"{v:02d}"
         for name in ("depth.npy", "normal.npy"):
             if not (gt / name).is_file():

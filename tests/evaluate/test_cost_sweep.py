@@ -104,5 +104,10 @@ def test_run_on_a_reconstruction_and_its_errors(small_rec, tmp_path):
     shutil.rmtree(bare / "gt")
     with pytest.raises(FormatError, match="depth.npy"):
         run(rec, bare, cfg)
+    other = tmp_path / "OTHER"
+    shutil.copytree(cap, other)
+    (other / "capture.json").write_text(json.dumps(doc, indent=1))  # the same content, other bytes
+    with pytest.raises(LumimvsError, match="another capture"):
+        run(rec, other, cfg)
     with pytest.raises(FormatError, match="reconstruct.json"):
         run(tmp_path, cap, cfg)
