@@ -30,6 +30,7 @@ import torch
 
 from lumimvs.capture.format import load_capture
 from lumimvs.errors import LumimvsError
+from lumimvs.features.maps import load_feature_maps
 from lumimvs.features.registry import VIEW_INVARIANT_MEAN_SIGMA, get_method
 from lumimvs.features.transform import FeatureConfig, resolve_device
 from lumimvs.features.transform import run as run_features
@@ -80,14 +81,6 @@ def _colour_images(capture, rec: Path) -> list[np.ndarray]:
         hi = float(np.percentile(np.concatenate([i.reshape(-1) for i in imgs]), 99.5)) or 1.0
         return [np.clip(i / hi, 0, 1) ** (1 / 2.2) for i in imgs]
     return [read_image(rec / "features" / f"{v:02d}.png") for v in range(capture.num_views)]
-
-
-def load_feature_maps(rec: Path, num_views: int, device) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-    """``REC/features/NN.npy`` as ``(C, H, W)`` tensors and ``REC/masks/NN.png`` as bool ``(H, W)``."""
-    images = [torch.from_numpy(load_npy(rec / "features" / f"{v:02d}.npy", ndim=3)).permute(2, 0, 1).contiguous().to(device)
-              for v in range(num_views)]
-    masks = [torch.from_numpy(read_image(rec / "masks" / f"{v:02d}.png") > 127).to(device) for v in range(num_views)]
-    return images, masks
 
 
 #: PatchMatch options added after reconstructions were first saved: an older patchmatch.json without them had these.

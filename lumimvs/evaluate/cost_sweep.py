@@ -115,9 +115,9 @@ def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | Non
     of a simulated capture (``gt/views/NN/depth.npy``, ``normal.npy``): ``summarize``'s numbers, the
     hit rate per view, and the sweep's settings."""
     from lumimvs.capture.format import load_capture
+    from lumimvs.features.maps import load_feature_maps
     from lumimvs.io.provenance import file_sha256
     from lumimvs.mvs.geometry import cams_from_object
-    from lumimvs.pipeline import load_feature_maps
 
     cfg = cfg or CostSweepConfig()
     cfg.validate()

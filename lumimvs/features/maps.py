@@ -1,4 +1,4 @@
-"""Writing a feature stage's maps: the one layout every source's features share.
+"""A feature stage's maps, written and read: the one layout every source's features share.
 
 ``REC/features/NN.npy`` (``(H, W, C)`` float32, 0 off the mask), ``REC/features/NN.png`` (the first
 three channels as colour, one scale for all views, for people), ``REC/masks/NN.png`` (8-bit) and,
@@ -11,10 +11,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from lumimvs.features.pca import PCA
-from lumimvs.io.files import atomic_path
-from lumimvs.io.images import write_png
+from lumimvs.io.files import atomic_path, load_npy
+from lumimvs.io.images import read_image, write_png
 
 
 def preview(path: Path, fmap: np.ndarray, mask: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
@@ -46,3 +47,11 @@ def write_feature_maps(rec: Path, per_view: list[np.ndarray], masks: list[np.nda
         preview(fdir / f"{v:02d}.png", fmap, mask, lo, hi)
         write_png(mdir / f"{v:02d}.png", mask.astype(np.uint8) * 255)
     return {"channels": int(allf.shape[1]), "pixels": int(len(allf))}
+
+
+def load_feature_maps(rec: Path, num_views: int, device) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """``REC/features/NN.npy`` as ``(C, H, W)`` tensors and ``REC/masks/NN.png`` as bool ``(H, W)``."""
+    images = [torch.from_numpy(load_npy(rec / "features" / f"{v:02d}.npy", ndim=3)).permute(2, 0, 1).contiguous().to(device)
+              for v in range(num_views)]
+    masks = [torch.from_numpy(read_image(rec / "masks" / f"{v:02d}.png") > 127).to(device) for v in range(num_views)]
+    return images, masks
