@@ -3,9 +3,9 @@
 ``lumimvs.evaluate.cost_sweep``: at a grid of ground-truth pixels, the PatchMatch cost of each
 reconstruction's feature maps at the true plane moved by -6..6 mm in 0.25 mm steps; a hit is a
 lowest cost within ``--tau`` of the truth; the median cost at the truth (high: the features differ
-between views) and beyond ``--tau`` (close to it: the cost is flat along the ray). Next to it, the reconstruction's own accuracy and
-completeness at ``--tau`` where ``lumimvs evaluate`` or ``benchmarks/quality.py`` left a
-``metrics.json``. Numbers: docs/results.md, "The matching cost at the true surface".
+between views) and beyond ``--tau`` (close to it: the cost is flat along the ray). Next to it, the
+reconstruction's own accuracy and completeness at ``--tau`` where ``lumimvs evaluate`` or
+``benchmarks/quality.py`` left a ``metrics.json``. Numbers: docs/results.md, "The matching cost at the true surface".
 
     python benchmarks/cost_sweep.py --gt CAPTURE REC [REC ...] [--quick]
 

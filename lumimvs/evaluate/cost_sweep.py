@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lumimvs.cli_types import POSITIVE, POSITIVE_INT, check_number
 from lumimvs.errors import FormatError, LumimvsError
 from lumimvs.mvs.config import PatchMatchConfig
 from lumimvs.mvs.context import PatchContext
@@ -48,13 +49,9 @@ class CostSweepConfig:
 
     def validate(self) -> None:
         for name in ("max_offset", "offset_step", "tau"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not (0 < v < float("inf")):
-                raise LumimvsError(f"CostSweepConfig.{name}: must be a finite number > 0, got {v!r}")
+            check_number("CostSweepConfig", name, getattr(self, name), POSITIVE)
         for name in ("stride", "view_step"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise LumimvsError(f"CostSweepConfig.{name}: must be an integer >= 1, got {v!r}")
+            check_number("CostSweepConfig", name, getattr(self, name), POSITIVE_INT)
         if self.offset_step > self.max_offset:
             raise LumimvsError(f"CostSweepConfig.offset_step: {self.offset_step} is larger than max_offset {self.max_offset}")
 

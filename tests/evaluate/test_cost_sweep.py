@@ -15,22 +15,15 @@ from lumimvs.evaluate.cost_sweep import CostSweepConfig, run, summarize, sweep_v
 from lumimvs.mvs.config import PatchMatchConfig
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "mvs"))
-from mvs_scenes import Texture, render, sphere_intersector  # noqa: E402
+from mvs_scenes import turntable_sphere_scene  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def sphere():
     """A 4-channel textured sphere (r = 50 mm) in 12 turntable views at 128 x 94, and its footprint (mm / px)."""
-    from lumimvs.rig import Turntable, get_preset
-
-    rig = get_preset("lightstage-paper", scale=0.125)
-    cam = rig.camera.scaled(0.25)
-    tt = Turntable.uniform(12)
-    cams = [cam.cam_from_world @ tt.world_from_object(i) for i in range(12)]
-    tex = Texture(np.random.default_rng(0), 4, period=(6, 14))  # a few pixels: sharp enough to pin the depth
-    views = [render(cam.K, T, cam.width, cam.height, sphere_intersector([0.0, 0.0, 45.0], 50.0), tex) for T in cams]
-    foot = float(np.median(views[0][1][views[0][1] > 0])) / cam.K[0, 0]
-    return {"K": cam.K, "cams": cams, "views": views, "footprint": foot}
+    s = turntable_sphere_scene(12, period=(6, 14))  # a few pixels: sharp enough to pin the depth
+    depth = s["views"][0][1]
+    return {**s, "footprint": float(np.median(depth[depth > 0])) / s["K"][0, 0]}
 
 
 def _sweep(s, images, depth_shift=0.0, stride=3):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from mvs_scenes import Texture, look_at, render, sphere_intersector
+from mvs_scenes import look_at, turntable_sphere_scene
 
 
 @pytest.fixture
@@ -34,14 +34,4 @@ def _one_torch_thread():
 @pytest.fixture(scope="session")
 def turntable_sphere():
     """A 4-channel textured sphere (r = 50 mm) seen by the 24 turntable views at 128 x 94 pixels."""
-    from lumimvs.rig import Turntable, get_preset
-
-    rig = get_preset("lightstage-paper", scale=0.125)
-    cam = rig.camera.scaled(0.25)
-    tt = Turntable.uniform(24)
-    cams = [cam.cam_from_world @ tt.world_from_object(i) for i in range(24)]
-    tex = Texture(np.random.default_rng(0), 4, period=(15, 40))
-    center, radius = np.array([0.0, 0.0, 45.0]), 50.0
-    views = [render(cam.K, T, cam.width, cam.height, sphere_intersector(center, radius), tex) for T in cams]
-    return {"K": cam.K, "cams": cams, "views": views, "center": center, "radius": radius, "width": cam.width,
-            "height": cam.height}
+    return turntable_sphere_scene(24, period=(15, 40))

@@ -126,3 +126,20 @@ def plane_scene(normal, W=64, H=48):
     tex = Texture(np.random.default_rng(0), 4, period=(20, 50))
     n = np.array(normal, float) / np.linalg.norm(normal)
     return K, cams, [render(K, c, W, H, plane_intersector(n, n @ target), tex) for c in cams]
+
+
+def turntable_sphere_scene(num_views=24, period=(15.0, 40.0)):
+    """A 4-channel textured sphere (r = 50 mm) seen by ``num_views`` turntable views of the paper
+    rig at 128 x 94 pixels (texture periods ``period`` mm): ``{"K", "cams", "views", "center",
+    "radius", "width", "height"}``, ``views[i] = render(...)`` of camera i."""
+    from lumimvs.rig import Turntable, get_preset
+
+    rig = get_preset("lightstage-paper", scale=0.125)
+    cam = rig.camera.scaled(0.25)
+    tt = Turntable.uniform(num_views)
+    cams = [cam.cam_from_world @ tt.world_from_object(i) for i in range(num_views)]
+    tex = Texture(np.random.default_rng(0), 4, period=period)
+    center, radius = np.array([0.0, 0.0, 45.0]), 50.0
+    views = [render(cam.K, T, cam.width, cam.height, sphere_intersector(center, radius), tex) for T in cams]
+    return {"K": cam.K, "cams": cams, "views": views, "center": center, "radius": radius, "width": cam.width,
+            "height": cam.height}
