@@ -283,6 +283,33 @@ def register(cli: click.Group) -> None:
         card = json.loads((path / "model.json").read_text())
         click.echo(f"wrote {path}: {card['steps']['total']} steps, held-out L_main {card['heldout_loss']['l_main']:.2f}")
 
+    @cli.command("average-models")
+    @click.argument("models", nargs=-1, required=True)
+    @click.option("--weight", "weights", type=click.FloatRange(min=0), multiple=True,
+                  help="One per model, in order (normalised to sum 1; default: equal).")
+    @click.option("--out", type=OUT_DIR, required=True, help="Model folder to write.")
+    @click.option("--batches", type=click.IntRange(min=0), default=200, show_default=True,
+                  help="Held-out batches for the card's L_main (0: none).")
+    @click.option("--overwrite", is_flag=True, help="Replace an existing model there.")
+    def average_models_cmd(models, weights, out, batches, overwrite):
+        """Average the weights of fine-tunes of one model that share its patterns (a model soup).
+
+        MODELS are model folders, training run folders or 'default'. With the start model among them
+        this interpolates a fine-tune back towards it (e.g. `default runs/ft --weight 0.5 --weight 0.5`)."""
+        from lumimvs.train.averaging import write_average
+
+        if len(models) < 2:
+            raise click.UsageError("give two or more models to average")
+        if weights and len(weights) != len(models):
+            raise click.UsageError(f"{len(weights)} --weight for {len(models)} models: give one per model or none")
+        loaded = [_load(m, None) for m in models]
+        path = write_average([net for net, _ in loaded], list(weights) or [1.0] * len(models), list(models), out,
+                             rig=loaded[0][1], heldout_batches=batches, overwrite=overwrite)
+        card = json.loads(path.read_text())
+        loss = card.get("heldout_loss")
+        click.echo(f"wrote {path.parent}: mean of {len(models)} models"
+                   + (f", held-out L_main {loss['l_main']:.2f} +- {loss['stderr']:.2f}" if loss else ""))
+
     @cli.command("patterns")
     @click.option("--model", "model_dir", default="default", show_default=True,
                   help="Model folder, a training run folder (its model/), or 'default' (the shipped model).")

@@ -20,6 +20,9 @@ def test_only_a_frozen_fine_tune_of_the_photographed_model_reads_its_photos():
     assert not same_patterns_as(card(True, "c" * 64), BASE)     # frozen, but from another model
     assert not same_patterns_as(card(True, None), BASE)         # no init model at all
     assert not same_patterns_as({"weights_sha256": "b" * 64}, BASE)  # a card without training records
+    # an average of such fine-tunes (lumimvs average-models) lists the models whose patterns it has
+    assert same_patterns_as({"weights_sha256": "d" * 64, "same_patterns_as": ["b" * 64, BASE]}, BASE)
+    assert not same_patterns_as({"weights_sha256": "d" * 64, "same_patterns_as": ["b" * 64]}, BASE)
 
 
 def _variant(tmp_path, name, edit):

@@ -46,6 +46,8 @@ def same_patterns_as(card: dict, weights_sha256: str) -> bool:
     ``tests/train/test_trainer.py``), so it reads the photos taken with that model's patterns.
     (Captures that record their patterns' digest, ``patterns_sha256``, are read by any model with
     those patterns, siblings too; this rule serves the captures made before.)"""
+    if weights_sha256 in card.get("same_patterns_as", ()):  # an average of such models (lumimvs.train.averaging)
+        return True
     init = card.get("init_model") or {}
     return bool((card.get("train_config") or {}).get("freeze_patterns")) and init.get("weights_sha256") == weights_sha256
 
