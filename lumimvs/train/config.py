@@ -31,7 +31,7 @@ LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_an
                 "conductor_share": 0.0, "conductor_fresnel": "exact", "exact_dielectric_share": 0.0,
                 "coat_share": 0.0, "correlated_masking_share": 0.0,
                 "coat_brushed_metals": True, "led_position_sigma": 0.0,
-                "led_size": 0.0, "led_size_samples": 4}
+                "led_size": 0.0, "led_size_samples": 4, "pattern_lr": None}
 #: Readings of the regulariser (``lumimvs.model.loss.regularizer``).
 REG_KINDS = ("fro", "l1", "rows")
 
@@ -59,6 +59,11 @@ class TrainConfig:
 
     lr: float = bounded(1e-4, POSITIVE)
     """Adam learning rate (the paper: 1e-4); each phase starts a fresh Adam."""
+
+    pattern_lr: float | None = bounded(None, POSITIVE)
+    """Adam learning rate of the pattern layers (``None``: ``lr``, the paper's one rate). A fine-tune
+    from a trained model moves its patterns little at the networks' rate; a higher rate here lets
+    them follow a new generator without unsettling the networks after them."""
 
     lam: float = bounded(3.0, NON_NEGATIVE)
     """Weight of the regulariser ``||W_combine||`` in the joint phase (the paper: 3)."""
@@ -229,6 +234,8 @@ class TrainConfig:
             bad("conductor_fresnel", f"must be 'exact' or 'schlick', got {self.conductor_fresnel!r}")
         if not isinstance(self.freeze_patterns, bool):
             bad("freeze_patterns", f"must be true or false, got {self.freeze_patterns!r}")
+        if self.freeze_patterns and self.pattern_lr is not None:
+            bad("pattern_lr", "has no patterns to train with freeze_patterns")
         if self.init is not None and (not isinstance(self.init, str) or not self.init):
             bad("init", f"must be a model folder, 'default' or null, got {self.init!r}")
         if not isinstance(self.device, str) or not (self.device in ("auto", "cpu") or self.device.startswith("cuda")):

@@ -40,19 +40,32 @@ def phase_params(net: FeatureNet, phase: str, freeze_patterns: bool = False) -> 
                 else (net.insensitive_patterns, net.insensitive_pre, net.insensitive_post))
         params = [p for m in mods if m is not None for p in m.parameters()]
     if freeze_patterns:
-        frozen = {id(p) for layer in (net.sensitive_patterns, net.insensitive_patterns) if layer is not None
-                  for p in layer.parameters()}
+        frozen = {id(p) for p in pattern_parameters(net)}
         params = [p for p in params if id(p) not in frozen]
     return params
 
 
-def make_optimizer(params: list[torch.nn.Parameter], lr: float) -> torch.optim.Adam:
+def make_optimizer(params: list[torch.nn.Parameter], lr: float, pattern_params: list[torch.nn.Parameter] = (),
+                   pattern_lr: float | None = None) -> torch.optim.Adam:
     """Adam, fused where this PyTorch has it for the parameters' device (on the CPU about 3x faster
-    than the per-tensor loop: docs/results.md, "Training")."""
+    than the per-tensor loop: docs/results.md, "Training"). With ``pattern_lr``, those of ``params``
+    that are in ``pattern_params`` form a second group at that rate."""
+    groups: list | list[dict] = params
+    if pattern_lr is not None:
+        ids = {id(p) for p in pattern_params}
+        groups = [{"params": [p for p in params if id(p) not in ids]},
+                  {"params": [p for p in params if id(p) in ids], "lr": pattern_lr}]
+        groups = [g for g in groups if g["params"]]
     try:
-        return torch.optim.Adam(params, lr=lr, fused=True)
+        return torch.optim.Adam(groups, lr=lr, fused=True)
     except (RuntimeError, TypeError, ValueError):
-        return torch.optim.Adam(params, lr=lr)
+        return torch.optim.Adam(groups, lr=lr)
+
+
+def pattern_parameters(net: FeatureNet) -> list[torch.nn.Parameter]:
+    """The pattern layers' parameters (what a capture photographs)."""
+    return [p for layer in (net.sensitive_patterns, net.insensitive_patterns) if layer is not None
+            for p in layer.parameters()]
 
 
 def phase_loss(net: FeatureNet, phase: str, x: torch.Tensor, v: torch.Tensor, cfg, model: torch.nn.Module | None = None):
@@ -156,7 +169,8 @@ def train_phases(net: FeatureNet, cfg, phase_steps: dict[str, int], draw: Callab
                 lo, hi = bounds[ph]
                 if step >= hi or step >= end_step:
                     continue
-                opt = make_optimizer(phase_params(net, ph, getattr(cfg, "freeze_patterns", False)), cfg.lr)
+                opt = make_optimizer(phase_params(net, ph, getattr(cfg, "freeze_patterns", False)), cfg.lr,
+                                     pattern_parameters(net), getattr(cfg, "pattern_lr", None))
                 if opt_state is not None and ckpt_phase == ph and step > lo:
                     opt.load_state_dict(opt_state)
                 opt_state = None

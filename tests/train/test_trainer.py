@@ -396,3 +396,33 @@ def test_frozen_patterns_stay_bit_identical_and_the_rest_trains(tmp_path, refere
     assert load_model(tmp_path / "frozen" / "model").card["train_config"]["freeze_patterns"] is True
     with pytest.raises(FormatError, match="freeze_patterns"):
         TrainConfig(rig=LITE, freeze_patterns="yes").validate()
+
+
+def test_pattern_lr_moves_the_patterns_at_their_own_rate(tmp_path, reference):
+    """Adam's first step moves every parameter with a gradient by its group's rate (``m / sqrt(v)`` is
+    the gradient's sign), so one step from the same start measures each group's rate."""
+    base = weights(reference)
+    run(small_cfg(init=str(reference / "model"), steps_sensitive=0, steps_insensitive=0, steps_joint=1,
+                  lr=1e-7, pattern_lr=1e-3), tmp_path / "ft", progress=False)
+    tuned = weights(tmp_path / "ft")
+    for key in tuned:
+        step = (tuned[key].double() - base[key].double()).abs()
+        moved = step[step > 0]
+        assert moved.numel() > 0.5 * step.numel(), key
+        want = 1e-3 if "_patterns." in key else 1e-7
+        assert torch.allclose(moved.median(), torch.tensor(want, dtype=torch.float64), rtol=0.05), (key, moved.median())
+    with pytest.raises(FormatError, match="pattern_lr"):
+        TrainConfig(rig=LITE, freeze_patterns=True, pattern_lr=1e-3).validate()
+    with pytest.raises(FormatError, match="pattern_lr"):
+        TrainConfig(rig=LITE, pattern_lr=-1.0).validate()
+
+
+def test_resume_with_a_pattern_lr_is_exact(tmp_path, reference):
+    cfg = dict(pattern_lr=3e-3)
+    run(small_cfg(**cfg), tmp_path / "ref", progress=False)
+    run(small_cfg(**cfg), tmp_path / "cut", progress=False, stop_at=11)  # inside the joint phase, with Adam state
+    run(small_cfg(**cfg), tmp_path / "cut", resume=True, progress=False)
+    assert_same_weights(weights(tmp_path / "cut"), weights(tmp_path / "ref"))
+    assert not torch.equal(weights(tmp_path / "ref")["sensitive_patterns.weight"],  # the rate reached the run
+                           weights(reference)["sensitive_patterns.weight"])
+    assert json.loads((tmp_path / "ref" / "config.json").read_text())["config"]["pattern_lr"] == 3e-3
