@@ -5,7 +5,7 @@ Fine-tunes that start from one model with frozen patterns differ by a few percen
 and share the lighting patterns exactly, so their weighted mean is a model that reads the same
 photos. Averaging two seeds of one recipe removes part of the seed-to-seed spread of a single run;
 mixing the start model back in keeps part of what a fine-tune forgets. The measurements are in
-``docs/results.md``, "Averaging fine-tunes".
+``docs/results.md``, "Averaging fine-tunes, and a fine-tune that moves the patterns".
 
 Models whose patterns differ are refused: the mean of two sets of patterns photographs a capture
 neither model's photos are of.

@@ -63,7 +63,8 @@ class TrainConfig:
     pattern_lr: float | None = bounded(None, POSITIVE)
     """Adam learning rate of the pattern layers (``None``: ``lr``, the paper's one rate). A fine-tune
     from a trained model moves its patterns little at the networks' rate; a higher rate here lets
-    them follow a new generator without unsettling the networks after them."""
+    them follow a new generator without unsettling the networks after them (``docs/results.md``,
+    "Averaging fine-tunes, and a fine-tune that moves the patterns")."""
 
     lam: float = bounded(3.0, NON_NEGATIVE)
     """Weight of the regulariser ``||W_combine||`` in the joint phase (the paper: 3)."""
