@@ -3,8 +3,8 @@ the interpolation of a fine-tune back towards it).
 
 Fine-tunes that start from one model with frozen patterns differ by a few percent of each weight
 and share the lighting patterns exactly, so their weighted mean is a model that reads the same
-photos. Averaging two seeds of one recipe removes part of the seed-to-seed spread of a single run;
-mixing the start model back in keeps part of what a fine-tune forgets. The measurements are in
+photos. Two uses: averaging seeds of one recipe (against the spread of single runs), and mixing
+the start model back in (to keep part of what a fine-tune forgets). What each gave is in
 ``docs/results.md``, "Averaging fine-tunes, and a fine-tune that moves the patterns".
 
 Models whose patterns differ are refused: the mean of two sets of patterns photographs a capture
@@ -13,8 +13,9 @@ neither model's photos are of.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 

@@ -50,7 +50,7 @@ def make_optimizer(params: list[torch.nn.Parameter], lr: float, pattern_params: 
     """Adam, fused where this PyTorch has it for the parameters' device (on the CPU about 3x faster
     than the per-tensor loop: docs/results.md, "Training"). With ``pattern_lr``, those of ``params``
     that are in ``pattern_params`` form a second group at that rate."""
-    groups: list | list[dict] = params
+    groups: list = params
     if pattern_lr is not None:
         ids = {id(p) for p in pattern_params}
         groups = [{"params": [p for p in params if id(p) not in ids]},
