@@ -22,11 +22,13 @@ import torch
 from lumimvs.errors import LumimvsError
 from lumimvs.io.files import check_writable
 from lumimvs.model.feature_net import FeatureNet
-from lumimvs.model.model_files import CARD_FILE, WEIGHTS_FILE, save_model
+from lumimvs.model.model_files import CARD_FILE, WEIGHTS_FILE, pattern_twins, save_model
 from lumimvs.train.evaluate import DEFAULT_BATCHES, evaluate_model
 
-#: Card entries that every averaged model must share (its rig and network).
-SHARED_CARD_KEYS = ("config", "rig_fingerprint", "rig_name", "rig_spec")
+#: Card entries naming the rig, which the average keeps.
+RIG_CARD_KEYS = ("rig_fingerprint", "rig_name", "rig_spec")
+#: Card entries that every averaged model must share (its network and rig).
+SHARED_CARD_KEYS = ("config", *RIG_CARD_KEYS)
 #: State-dict entries of the lighting patterns (equal in all models, kept as they are).
 PATTERN_SUFFIX = "_patterns.weight"
 
@@ -94,21 +96,13 @@ def average_models(nets: Sequence[FeatureNet], weights: Sequence[float], names: 
     return out
 
 
-def pattern_twins(nets: Sequence[FeatureNet]) -> list[str]:
+def pattern_twins_of(nets: Sequence[FeatureNet]) -> list[str]:
     """Weights checksums of the models known to have the patterns of ``nets`` (checked equal by
-    ``average_models``): each model's own, the start model of a ``--freeze-patterns`` fine-tune, and
-    those an averaged model lists. The card keeps them as ``same_patterns_as`` so that captures which
-    record only the weights of the model that photographed them (``lumimvs.features.methods.learned``)
-    are read by the average."""
-    shas: list[str] = []
-    for card in (n.card for n in nets):
-        init = card.get("init_model") or {}
-        frozen = bool((card.get("train_config") or {}).get("freeze_patterns"))
-        for sha in [card.get("weights_sha256"), init.get("weights_sha256") if frozen else None,
-                    *card.get("same_patterns_as", [])]:
-            if isinstance(sha, str) and sha not in shas:
-                shas.append(sha)
-    return shas
+    ``average_models``): each model's own and its ``lumimvs.model.model_files.pattern_twins``. The
+    card keeps them as ``same_patterns_as`` so that captures which record only the weights of the
+    model that photographed them (``lumimvs.features.methods.learned``) are read by the average."""
+    shas = [sha for n in nets for sha in (n.card.get("weights_sha256"), *pattern_twins(n.card))]
+    return [sha for sha in dict.fromkeys(shas) if isinstance(sha, str)]
 
 
 def write_average(nets: Sequence[FeatureNet], weights: Sequence[float], names: Sequence[str], out_dir: str | Path,
@@ -122,11 +116,11 @@ def write_average(nets: Sequence[FeatureNet], weights: Sequence[float], names: S
     check_writable(out_dir / WEIGHTS_FILE, overwrite)
     net = average_models(nets, weights, names)
     total = float(sum(weights))
-    card: dict[str, Any] = {key: nets[0].card[key] for key in SHARED_CARD_KEYS[1:] if key in nets[0].card}
+    card: dict[str, Any] = {key: nets[0].card[key] for key in RIG_CARD_KEYS if key in nets[0].card}
     card["average_of"] = [{"model": str(name), "weight": w / total, "weights_sha256": n.card.get("weights_sha256"),
                            "steps": n.card.get("steps"), "heldout_loss": n.card.get("heldout_loss")}
                           for n, w, name in zip(nets, weights, names)]
-    card["same_patterns_as"] = pattern_twins(nets)
+    card["same_patterns_as"] = pattern_twins_of(nets)
     if rig is not None and heldout_batches > 0:
         ev = evaluate_model(net, rig, n_batches=heldout_batches)
         card["heldout_loss"] = {key: ev[key] for key in ("l_main", "stderr", "k", "batches", "seed")}

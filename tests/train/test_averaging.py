@@ -9,7 +9,7 @@ from lumimvs.cli import main
 from lumimvs.errors import LumimvsError
 from lumimvs.model import load_model, save_model
 from lumimvs.model.network import FeatureNet, NetworkConfig, view_spec_from_angle
-from lumimvs.train.averaging import average_models, average_state_dicts, pattern_twins
+from lumimvs.train.averaging import average_models, average_state_dicts, pattern_twins_of
 
 LITE = "lightstage-lite"
 SMALL = dict(n_leds=12, sensitive_widths=(8, 8), insensitive_pre_widths=(8, 4), insensitive_post_widths=(8,),
@@ -118,9 +118,9 @@ def test_pattern_twins_follow_frozen_fine_tunes_and_averages():
     moved.card = {**ft.card, "weights_sha256": "c", "train_config": {"freeze_patterns": False}}
     soup = _net(3)
     soup.card = {**soup.card, "weights_sha256": "d", "same_patterns_as": ["b", "e"]}
-    assert pattern_twins([ft, base]) == ["b", "a"]
-    assert pattern_twins([moved]) == ["c"]          # its start model's patterns were trained on
-    assert pattern_twins([soup, ft]) == ["d", "b", "e", "a"]
+    assert pattern_twins_of([ft, base]) == ["b", "a"]
+    assert pattern_twins_of([moved]) == ["c"]          # its start model's patterns were trained on
+    assert pattern_twins_of([soup, ft]) == ["d", "b", "e", "a"]
 
 
 def test_average_models_command(two_finetunes, tmp_path, capsys):

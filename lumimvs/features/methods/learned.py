@@ -41,15 +41,14 @@ def photographed_model_sha(capture, model) -> str | None:
 
 
 def same_patterns_as(card: dict, weights_sha256: str) -> bool:
-    """Whether the model of ``card`` has the pattern layers of the model with ``weights_sha256``:
-    it was fine-tuned from that model with ``--freeze-patterns`` (the patterns stay bit-identical,
-    ``tests/train/test_trainer.py``), so it reads the photos taken with that model's patterns.
+    """Whether the model of ``card`` has the pattern layers of the model with ``weights_sha256``
+    (``lumimvs.model.model_files.pattern_twins``: a ``--freeze-patterns`` fine-tune of it, or an
+    average that lists it), so that it reads the photos taken with that model's patterns.
     (Captures that record their patterns' digest, ``patterns_sha256``, are read by any model with
     those patterns, siblings too; this rule serves the captures made before.)"""
-    if weights_sha256 in card.get("same_patterns_as", ()):  # an average of such models (lumimvs.train.averaging)
-        return True
-    init = card.get("init_model") or {}
-    return bool((card.get("train_config") or {}).get("freeze_patterns")) and init.get("weights_sha256") == weights_sha256
+    from lumimvs.model.model_files import pattern_twins
+
+    return weights_sha256 in pattern_twins(card)
 
 
 @register
