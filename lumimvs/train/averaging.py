@@ -29,6 +29,9 @@ from lumimvs.train.evaluate import DEFAULT_BATCHES, evaluate_model
 RIG_CARD_KEYS = ("rig_fingerprint", "rig_name", "rig_spec")
 #: Card entries that every averaged model must share (its network and rig).
 SHARED_CARD_KEYS = ("config", *RIG_CARD_KEYS)
+#: Card entries that say how a model was made, kept in ``average_of`` for each averaged model (so the
+#: card of an average of averages still names every training run and its settings).
+PROVENANCE_KEYS = ("train_config", "init_model", "snapshot_of", "trained", "average_of")
 #: State-dict entries of the lighting patterns (equal in all models, kept as they are).
 PATTERN_SUFFIX = "_patterns.weight"
 
@@ -109,7 +112,8 @@ def write_average(nets: Sequence[FeatureNet], weights: Sequence[float], names: S
                   rig=None, heldout_batches: int = DEFAULT_BATCHES, overwrite: bool = False) -> Path:
     """Average ``nets`` (``average_models``) and save the result in ``out_dir``, with a card naming every
     model, its checksum and its weight (``average_of``) and the held-out ``L_main`` on ``rig`` over
-    ``heldout_batches`` batches (0 or no rig: none). Returns the path of ``model.json``; nothing is
+    ``heldout_batches`` batches (0 or no rig: none). Each ``average_of`` entry keeps the model's own
+    ``PROVENANCE_KEYS``. Returns the path of ``model.json``; nothing is
     written if a check fails."""
     out_dir = Path(out_dir)
     check_writable(out_dir / CARD_FILE, overwrite)
@@ -118,7 +122,8 @@ def write_average(nets: Sequence[FeatureNet], weights: Sequence[float], names: S
     total = float(sum(weights))
     card: dict[str, Any] = {key: nets[0].card[key] for key in RIG_CARD_KEYS if key in nets[0].card}
     card["average_of"] = [{"model": str(name), "weight": w / total, "weights_sha256": n.card.get("weights_sha256"),
-                           "steps": n.card.get("steps"), "heldout_loss": n.card.get("heldout_loss")}
+                           "steps": n.card.get("steps"), "heldout_loss": n.card.get("heldout_loss"),
+                           **{key: n.card[key] for key in PROVENANCE_KEYS if key in n.card}}
                           for n, w, name in zip(nets, weights, names)]
     card["same_patterns_as"] = pattern_twins_of(nets)
     if rig is not None and heldout_batches > 0:

@@ -143,6 +143,11 @@ def test_average_models_command(two_finetunes, tmp_path, capsys):
     assert "--overwrite" in capsys.readouterr().err and (out / "model.pt").read_bytes() == before
     assert main(["average-models", str(a_dir), str(b_dir), "--out", str(out), "--batches", "0", "--overwrite"]) == 0
     assert "heldout_loss" not in load_model(out).card
+    # an average of averages keeps every model's provenance, a level down
+    assert main(["average-models", str(a_dir), str(out), "--out", str(tmp_path / "wise"), "--batches", "0"]) == 0
+    inner = load_model(tmp_path / "wise").card["average_of"]
+    assert inner[0]["train_config"] == a.card["train_config"]
+    assert [e["weights_sha256"] for e in inner[1]["average_of"]] == [a.card["weights_sha256"], b.card["weights_sha256"]]
     assert main(["average-models", str(a_dir), "--out", str(tmp_path / "x")]) == 2
     assert main(["average-models", str(a_dir), str(b_dir), "--weight", "1", "--out", str(tmp_path / "x")]) == 2
     assert "1 --weight for 2 models" in capsys.readouterr().err
