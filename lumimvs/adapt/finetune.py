@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 from lumimvs.adapt.config import AdaptConfig
 from lumimvs.errors import LumimvsError
 from lumimvs.model.loss import e1_loss, regularizer
+from lumimvs.model.model_files import training_config
 from lumimvs.model.network import FeatureNet
 from lumimvs.render.sampling import SamplingConfig, sample_training_batch
 from lumimvs.train.tasks.lightstage import SAMPLING_FIELDS
@@ -94,8 +95,8 @@ def capture_features(net: FeatureNet, pairs: PairSet, pts: np.ndarray, views: np
 
 
 def sampling_of(card: dict) -> SamplingConfig:
-    """The generator distribution the base model was trained on (its card's ``train_config``)."""
-    tc = card.get("train_config") or {}
+    """The generator distribution the base model was trained on (``training_config`` of its card)."""
+    tc = training_config(card)
     return SamplingConfig(**{f: tc[f] for f in SAMPLING_FIELDS if f in tc})
 
 

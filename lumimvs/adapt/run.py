@@ -43,6 +43,7 @@ from lumimvs.errors import LumimvsError
 from lumimvs.features.transform import ScreenedCapture, resolve_device
 from lumimvs.io.files import atomic_path, check_output_dir, write_json_atomic
 from lumimvs.io.provenance import capture_identity, check_rerun
+from lumimvs.model.model_files import training_config
 from lumimvs.model.network import load_model, read_model_card, resolve_model_dir, save_model
 from lumimvs.mvs.geometry import cams_from_object
 
@@ -190,7 +191,9 @@ def adapt(capture_dir, rec_dir, recon_cfg, cfg: AdaptConfig, overwrite: bool = F
                 result.rounds.append(record)
                 result.warnings += record["warnings"]
                 break
-            card = {k: base_card[k] for k in ("rig_fingerprint", "rig_name", "rig_spec", "train_config") if k in base_card}
+            card = {k: base_card[k] for k in ("rig_fingerprint", "rig_name", "rig_spec") if k in base_card}
+            if training_config(base_card):
+                card["train_config"] = training_config(base_card)
             card["adaptation"] = {
                 "base_model": {"model": str(base_model or "default"), "weights_sha256": base_card["weights_sha256"]},
                 "init_weights_sha256": prev_sha, "capture": capture_identity(capture), "round": n,

@@ -103,6 +103,16 @@ def pattern_twins(card: dict[str, Any]) -> list[str]:
     return [sha for sha in dict.fromkeys(shas) if isinstance(sha, str)]
 
 
+def training_config(card: dict[str, Any]) -> dict[str, Any]:
+    """The training settings (generator and loss) of the model of ``card``: its ``train_config``, or for
+    an average (``lumimvs.train.averaging``), which has none of its own, that of its heaviest model.
+    Empty when the card does not say."""
+    if card.get("train_config"):
+        return card["train_config"]
+    parts = card.get("average_of") or []
+    return training_config(max(parts, key=lambda e: e.get("weight", 0.0))) if parts else {}
+
+
 #: The model shipped with lumimvs (``--model default``, and what commands use when given none).
 DEFAULT_MODEL_DIR = Path(__file__).resolve().parents[1] / "models" / "default"
 

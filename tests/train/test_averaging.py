@@ -8,6 +8,7 @@ import torch
 from lumimvs.cli import main
 from lumimvs.errors import LumimvsError
 from lumimvs.model import load_model, save_model
+from lumimvs.model.model_files import training_config
 from lumimvs.model.network import FeatureNet, NetworkConfig, view_spec_from_angle
 from lumimvs.train.averaging import average_models, average_state_dicts, pattern_twins_of
 
@@ -148,6 +149,12 @@ def test_average_models_command(two_finetunes, tmp_path, capsys):
     inner = load_model(tmp_path / "wise").card["average_of"]
     assert inner[0]["train_config"] == a.card["train_config"]
     assert [e["weights_sha256"] for e in inner[1]["average_of"]] == [a.card["weights_sha256"], b.card["weights_sha256"]]
+    # whose generator settings adaptation uses: the heaviest model's, through the nested averages
+    assert training_config(load_model(tmp_path / "wise").card) == a.card["train_config"]
+    b_card = dict(b.card)
+    b_card["train_config"] = {**a.card["train_config"], "metal_share": 0.5}
+    assert training_config({"average_of": [{"weight": 0.4, **a.card}, {"weight": 0.6, **b_card}]})["metal_share"] == 0.5
+    assert training_config({"config": {}}) == {}
     assert main(["average-models", str(a_dir), "--out", str(tmp_path / "x")]) == 2
     assert main(["average-models", str(a_dir), str(b_dir), "--weight", "1", "--out", str(tmp_path / "x")]) == 2
     assert "1 --weight for 2 models" in capsys.readouterr().err
