@@ -113,7 +113,9 @@ def test_shipped_model_loads_on_cpu_and_matches_its_card():
     rig = get_preset("lightstage-paper")
     net = load_model("default", rig=rig)
     card = net.card
-    assert card["rig_name"] == "lightstage-paper" and card["steps"]["total"] > 0
+    assert card["rig_name"] == "lightstage-paper"
+    # a trained model counts its steps; an average (lumimvs average-models) names the trained models in it
+    assert card["steps"]["total"] > 0 if "steps" in card else all(e["weights_sha256"] for e in card["average_of"])
     ev = evaluate_model(net, rig, n_batches=card["heldout_loss"]["batches"])
     assert abs(ev["l_main"] - card["heldout_loss"]["l_main"]) < 0.5
     assert ev["l_main"] < 15  # issue 6's target at 8 measurements
