@@ -1,6 +1,7 @@
 """Byte-identical behaviour: the tiny demo (the end-to-end test's configuration) and a small capture
 make the same bytes as on the commit the hashes were recorded on (3641074, before the module splits
-of issue 18). A refactor must not move them; a change meant to change outputs re-records them
+of issue 18; the learned features' three re-recorded on 2026-12-24 for the shipped model 4, whose
+patterns, and so the capture's bytes, are model 3's). A refactor must not move them; a change meant to change outputs re-records them
 (``python tests/e2e/pinned_runs.py record``) and says why in its commit.
 
 What is hashed (``pinned_runs.py``, which also says why the runs are pinned): per method the point
@@ -16,11 +17,11 @@ from pinned_runs import capture_hashes, demo_hashes
 DEMO = {
     "albedo-normal/points.ply": "57ab3693af202b102fcad45e7edc525c114ab04a80933a5d6059c69c8fd49a43",
     "albedo-normal/metrics.json": "7be37e306b782733a07b7dff76631a3a62be03c473cfe8888406a1da70ea8d43",
-    "features/points.ply": "033e9c32df3d827162f11935885d93100dd837405d48749be45a0ee86acae2f5",
-    "features/metrics.json": "2be75bab584dcff1175df59319259819cf93bd5d1486a28d90f693996c6e9e6c",
+    "features/points.ply": "0f15e67caf997fdb127019d41c83df7f45cdd9ea4fbafb6e6125c7a2b3a1acd3",
+    "features/metrics.json": "17479f99ba89b956de6f2d689c8298e62509a05625936b702d50033c350dc8d1",
     "fullon/points.ply": "fafa6a8ad47ae1bf79f9c3814e23190b53b75ea1fa58b2aa504e0a7b7f83158b",
     "fullon/metrics.json": "30569e0c6714cafe9a4e9c2e66ed437d258d01a44ef768a8131705903f23730f",
-    "quality": "2ef45a938600235e4a5579f954caab9422bc6d95413ec74b2dc5b8a14a9eb8c1",
+    "quality": "9718b25c6033388aff533dec850c5a6c06ca09650f6bee04a2110bd3175e8926",
 }
 
 CAPTURE = {
