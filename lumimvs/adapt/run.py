@@ -192,8 +192,8 @@ def adapt(capture_dir, rec_dir, recon_cfg, cfg: AdaptConfig, overwrite: bool = F
                 result.warnings += record["warnings"]
                 break
             card = {k: base_card[k] for k in ("rig_fingerprint", "rig_name", "rig_spec") if k in base_card}
-            if training_config(base_card):
-                card["train_config"] = training_config(base_card)
+            if tc := training_config(base_card):
+                card["train_config"] = tc
             card["adaptation"] = {
                 "base_model": {"model": str(base_model or "default"), "weights_sha256": base_card["weights_sha256"]},
                 "init_weights_sha256": prev_sha, "capture": capture_identity(capture), "round": n,
