@@ -31,13 +31,16 @@ def main() -> None:
     ap.add_argument("--tau", type=float, default=1.0, help="Completeness distance (mm).")
     ap.add_argument("--bands", type=int, default=4, help="Height bands (equal numbers of samples).")
     args = ap.parse_args()
+    plys = [rec / "points.ply" if rec.is_dir() else rec for rec in args.recs]
+    missing = [str(p) for p in plys if not p.is_file()]
+    if missing:
+        sys.exit(f"completeness_regions: no such point cloud: {', '.join(missing)}")
     samples = ground_truth(args.gt).visible
     mesh = trimesh.load(args.gt / "gt" / "mesh.ply", force="mesh")
     # the samples lie on the mesh, ~0.1 mm apart; the nearest vertex's normal is the surface's
     normals = np.asarray(mesh.vertex_normals)[cKDTree(mesh.vertices).query(samples)[1]]
     rows, record = [], []
-    for rec in args.recs:
-        ply = rec / "points.ply" if rec.is_dir() else rec
+    for rec, ply in zip(args.recs, plys):
         points = np.asarray(trimesh.load(ply).vertices)
         regions = completeness_by_region(points, samples, normals, args.tau, args.bands)
         name = lambda g: f"{g['side']} z {g['z_from']:.0f}-{g['z_to']:.0f} ({g['samples']})"  # noqa: E731
