@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -265,15 +267,53 @@ def reconstruct_source(source: Source, pm: PatchMatchConfig, fusion: FusionConfi
     return Reconstruction(ply, len(pts), pm, made_from, timings)
 
 
+def take_features(src: str | Path, rec: Path) -> None:
+    """Start ``rec`` with the feature maps of the reconstruction ``src`` (``features/``, ``masks/``),
+    hard-linked where the file system allows, so that PatchMatch and fusion run again with other
+    options (another seed, other sources) without recomputing the features. The feature stage then
+    checks the maps against the capture and the feature options as it checks its own."""
+    src = Path(src)
+    if not (src / "features" / "config.json").is_file() or not (src / "masks").is_dir():
+        raise LumimvsError(f"--features-from {src}: no finished feature maps there (features/config.json and masks/)")
+    if src.resolve() == rec.resolve():
+        raise LumimvsError(f"--features-from {src}: is the output folder itself")
+    mine = rec / "features" / "config.json"
+    if mine.is_file() and mine.read_bytes() == (src / "features" / "config.json").read_bytes():
+        return  # taken before: a rerun resumes
+    if (rec / "features").exists():
+        raise LumimvsError(f"{rec}: already has other feature maps; choose a fresh --out to take those of {src}")
+    rec.mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(rec / "masks", ignore_errors=True)  # masks without features: a stage killed before its maps
+
+    def link_or_copy(a, b):
+        try:
+            os.link(a, b)
+        except OSError:  # another file system, or links not allowed
+            shutil.copy2(a, b)
+
+    for name in ("masks", "features"):  # features/ last: it marks the maps taken
+        tmp = rec / f".{name}.partial"
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(src / name, tmp, copy_function=link_or_copy)
+        os.replace(tmp, rec / name)
+
+
 def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,
-        progress: bool = True) -> Path:
-    """Reconstruct a capture into ``out_dir``; returns the path of ``points.ply``."""
+        progress: bool = True, features_from: str | Path | None = None) -> Path:
+    """Reconstruct a capture into ``out_dir``; returns the path of ``points.ply``. ``features_from``:
+    a reconstruction of the same capture whose feature maps to reuse (``take_features``)."""
     rec = check_output_dir(out_dir)
     cfg.features.validate()
     capture = load_capture(capture_dir)
+    if features_from is not None:
+        if overwrite:
+            raise LumimvsError("--features-from and --overwrite: the taken feature maps would be recomputed; "
+                               "choose one")
+        take_features(features_from, rec)
     r = reconstruct_source(CaptureSource(capture, capture_dir, cfg.features), cfg.patchmatch, cfg.fusion, rec,
                            cfg.features.device, overwrite, progress)
     cfg = dataclasses.replace(cfg, patchmatch=r.patchmatch)
+    taken = {} if features_from is None else {"features_from": str(Path(features_from).resolve())}
     write_json_atomic(rec / "reconstruct.json", {"capture": str(Path(capture.root).resolve()), "points": r.points,
-                                                 **cfg.to_dict(), "made_from": r.made_from})
+                                                 **cfg.to_dict(), "made_from": r.made_from, **taken})
     return r.ply

@@ -67,8 +67,8 @@ def got(monkeypatch, tmp_path):
     def keep(cfg, **kw):
         rec.update(cfg=_jsonable(cfg.to_dict() if hasattr(cfg, "to_dict") else dataclasses.asdict(cfg)), kw=kw)
 
-    def fake_pipeline(cfg, capture, out, overwrite=False):
-        keep(cfg, overwrite=overwrite)
+    def fake_pipeline(cfg, capture, out, overwrite=False, features_from=None):
+        keep(cfg, overwrite=overwrite, **({} if features_from is None else {"features_from": str(features_from)}))
         return Path(out) / "points.ply"
 
     def fake_adapt(capture, out, cfg, adapt_cfg, overwrite=False):
@@ -152,6 +152,8 @@ RECONSTRUCT = [
      {'overwrite': False},
      ('serial', None, None)),
     (['--adapt'], {}, {'overwrite': False, 'rounds': 1}, ('serial', None, None)),
+    (['--features-from', 'r0', '--patchmatch-seed', '2'], {'patchmatch.seed': 2},
+     {'overwrite': False, 'features_from': 'r0'}, ('serial', None, None)),
     (['--adapt', '3', '--overwrite'], {}, {'overwrite': True, 'rounds': 3}, ('serial', None, None)),
     (['--adapt', '--iterations', '2'],
      {'patchmatch.num_iterations': 2},
@@ -174,6 +176,7 @@ RECONSTRUCT = [
 ]
 
 RECONSTRUCT_REFUSED = [  # (argv, option, the reason click gives)
+    (['--features-from', 'r0', '--adapt'], '', '--features-from does not combine with --adapt'),
     (['--window-radius', '-1'], '--window-radius', '-1 is not in the range 0<=x<=32.'),
     (['--window-radius', '33'], '--window-radius', '33 is not in the range 0<=x<=32.'),
     (['--window-step', '0'], '--window-step', '0 is not in the range 1<=x<=16.'),

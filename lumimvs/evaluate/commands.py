@@ -64,22 +64,27 @@ def register(cli: click.Group) -> None:
 @click.option("--adapt", "adapt_rounds", type=click.IntRange(1, 20), is_flag=False, flag_value=1, default=None,
               metavar="[ROUNDS]", help="Then adapt the network to this capture (self-supervised, on its confident "
               "points) and reconstruct again, ROUNDS times (default 1): OUT/adapt/points.ply (layout: lumimvs/adapt/run.py).")
+@click.option("--features-from", type=click.Path(path_type=Path), default=None, metavar="REC",
+              help="Reuse the feature maps of the reconstruction REC of this capture (hard-linked into a fresh "
+              "--out): PatchMatch and fusion run again with this command's options, e.g. another --patchmatch-seed.")
 @click.option("--overwrite", is_flag=True, help="Recompute every stage (default: resume finished work).")
 @executor_options
-def reconstruct(capture, out, adapt_rounds, overwrite, executor, address, task_threads, **params):
+def reconstruct(capture, out, adapt_rounds, features_from, overwrite, executor, address, task_threads, **params):
     """Capture -> features -> PatchMatch -> fusion: writes OUT/points.ply (object frame, mm).
 
     --method oracle matches view-invariant texture made from a simulated capture's ground truth:
     what the stereo itself reaches on the scene."""
     from lumimvs.pipeline import ReconstructConfig, run
 
+    if features_from is not None and adapt_rounds is not None:
+        raise click.UsageError("--features-from does not combine with --adapt (its rounds recompute the features)")
     cfg = ReconstructConfig(features=build(FeatureConfig, FEATURES.take(params)),
                             patchmatch=build(PatchMatchConfig, PATCHMATCH.take(params)))
     from lumimvs import executors
 
     with executors.get_executor(executor, address, task_threads) as ex, executors.use(ex):
         if adapt_rounds is None:
-            click.echo(f"wrote {run(cfg, capture, out, overwrite=overwrite)}")
+            click.echo(f"wrote {run(cfg, capture, out, overwrite=overwrite, features_from=features_from)}")
             return
         from lumimvs.adapt import AdaptConfig, adapt
 

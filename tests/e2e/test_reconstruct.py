@@ -148,3 +148,43 @@ def test_the_rigs_working_volume_bounds_the_depths(textured_capture, tmp_path):
         assert d[d > 0].min() >= lo - 1e-3 and d[d > 0].max() <= hi + 1e-3
         wide = depth_range_from_volume(cams[v], (-75.0, -75.0, -30.0), (75.0, 75.0, 120.0))
         assert wide[0] < lo - 1 and wide[1] > hi + 1                # the default range would be wider
+
+
+@pytest.mark.slow
+def test_features_from_reruns_the_stereo_on_the_same_maps(textured_capture, tmp_path, capsys):
+    import dataclasses
+    import os
+    import shutil
+
+    cfg = ReconstructConfig(features=FeatureConfig(method="fullon"),
+                            patchmatch=PatchMatchConfig(window_radius=3, num_iterations=2, geom_consistency=False))
+    seed1 = dataclasses.replace(cfg, patchmatch=dataclasses.replace(cfg.patchmatch, seed=1))
+    first, taken, fresh = tmp_path / "first", tmp_path / "taken", tmp_path / "fresh"
+    run(cfg, textured_capture, first, progress=False)
+    ply = run(seed1, textured_capture, taken, progress=False, features_from=first)
+    # the maps are the first run's files, the stereo redone: the same points as a run from scratch with seed 1
+    assert os.path.samefile(first / "features" / "00.npy", taken / "features" / "00.npy")
+    assert ply.read_bytes() == run(seed1, textured_capture, fresh, progress=False).read_bytes()
+    depth = "mvs/photometric/depth/00.npy"
+    assert not np.array_equal(np.load(first / depth), np.load(taken / depth))
+    assert json.loads((taken / "reconstruct.json").read_text())["features_from"] == str(first.resolve())
+    assert run(seed1, textured_capture, taken, progress=False, features_from=first).read_bytes() == ply.read_bytes()
+    # refused: nothing to take, other maps in --out, --overwrite, the maps of another capture
+    with pytest.raises(LumimvsError, match="no finished feature maps"):
+        run(seed1, textured_capture, tmp_path / "x", progress=False, features_from=tmp_path / "nothing")
+    (tmp_path / "y" / "features").mkdir(parents=True)
+    (tmp_path / "y" / "features" / "config.json").write_text("{}")
+    with pytest.raises(LumimvsError, match="already has other feature maps"):
+        run(seed1, textured_capture, tmp_path / "y", progress=False, features_from=first)
+    with pytest.raises(LumimvsError, match="--overwrite"):
+        run(seed1, textured_capture, tmp_path / "z", overwrite=True, progress=False, features_from=first)
+    other = tmp_path / "other"
+    shutil.copytree(textured_capture, other)
+    photo = other / "views" / "03" / "fullon.tif"
+    os.utime(photo, ns=(photo.stat().st_atime_ns, photo.stat().st_mtime_ns + 10**9))  # re-taken: another capture
+    with pytest.raises(LumimvsError, match=r"features/config.json: made from other inputs"):
+        run(seed1, other, tmp_path / "w", progress=False, features_from=first)
+    capsys.readouterr()
+    assert main(["reconstruct", str(textured_capture), "--out", str(tmp_path / "v"), "--method", "fullon",
+                 "--features-from", str(first), "--adapt"]) == 2
+    assert "--adapt" in capsys.readouterr().err
