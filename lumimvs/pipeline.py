@@ -267,16 +267,18 @@ def reconstruct_source(source: Source, pm: PatchMatchConfig, fusion: FusionConfi
     return Reconstruction(ply, len(pts), pm, made_from, timings)
 
 
-def take_features(src: str | Path, rec: Path) -> None:
+def take_features(src: str | Path, rec: Path, features: FeatureConfig, capture_dir: str | Path) -> None:
     """Start ``rec`` with the feature maps of the reconstruction ``src`` (``features/``, ``masks/``),
     hard-linked where the file system allows, so that PatchMatch and fusion run again with other
-    options (another seed, other sources) without recomputing the features. The feature stage then
-    checks the maps against the capture and the feature options as it checks its own."""
+    options (another seed, other sources) without recomputing the features. The maps are first
+    checked in ``src`` by the feature stage's own rerun rule (same capture, same ``features``
+    options), so a refused folder leaves nothing in ``rec``."""
     src = Path(src)
     if not (src / "features" / "config.json").is_file() or not (src / "masks").is_dir():
         raise LumimvsError(f"--features-from {src}: no finished feature maps there (features/config.json and masks/)")
     if src.resolve() == rec.resolve():
         raise LumimvsError(f"--features-from {src}: is the output folder itself")
+    run_features(features, capture_dir, src, progress=False)  # finished there: checks, computes nothing
     mine = rec / "features" / "config.json"
     if mine.is_file() and mine.read_bytes() == (src / "features" / "config.json").read_bytes():
         return  # taken before: a rerun resumes
@@ -309,7 +311,7 @@ def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, ov
         if overwrite:
             raise LumimvsError("--features-from and --overwrite: the taken feature maps would be recomputed; "
                                "choose one")
-        take_features(features_from, rec)
+        take_features(features_from, rec, cfg.features, capture_dir)
     r = reconstruct_source(CaptureSource(capture, capture_dir, cfg.features), cfg.patchmatch, cfg.fusion, rec,
                            cfg.features.device, overwrite, progress)
     cfg = dataclasses.replace(cfg, patchmatch=r.patchmatch)

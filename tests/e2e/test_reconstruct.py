@@ -184,6 +184,7 @@ def test_features_from_reruns_the_stereo_on_the_same_maps(textured_capture, tmp_
     os.utime(photo, ns=(photo.stat().st_atime_ns, photo.stat().st_mtime_ns + 10**9))  # re-taken: another capture
     with pytest.raises(LumimvsError, match=r"features/config.json: made from other inputs"):
         run(seed1, other, tmp_path / "w", progress=False, features_from=first)
+    assert not (tmp_path / "w").exists()  # refused before anything was taken
     capsys.readouterr()
     assert main(["reconstruct", str(textured_capture), "--out", str(tmp_path / "v"), "--method", "fullon",
                  "--features-from", str(first), "--adapt"]) == 2
