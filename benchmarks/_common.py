@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from lumimvs.allocator import keep_freed_memory
+from lumimvs.io.files import write_json_atomic
 
 RESULTS = Path(__file__).parent / "results"
 # the benchmarks time what the CLI runs, and the CLI keeps freed memory (lumimvs/allocator.py)
@@ -30,12 +31,20 @@ def print_table(rows: list[dict], columns: list[str]) -> None:
         print("| " + " | ".join(str(r.get(c, "")).ljust(w) for c, w in zip(columns, widths)) + " |")
 
 
-def finish(name: str, record: dict) -> None:
-    """Write ``benchmarks/results/NAME.json`` and print the record as the last line."""
+def write_record(name: str, record: dict, also: Path | None = None) -> dict:
+    """Write ``benchmarks/results/NAME.json`` (and ``also/NAME.json``: a copy next to a run's cache,
+    which a concurrent run with another cache does not replace), with the machine and the date."""
     record = {**record, "machine": machine(), "date": time.strftime("%Y-%m-%d")}
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{name}.json").write_text(json.dumps(record, indent=2) + "\n")
-    print(json.dumps(record))
+    for folder in (RESULTS, also):
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(folder / f"{name}.json", record)
+    return record
+
+
+def finish(name: str, record: dict) -> None:
+    """``write_record``, and print the record as the last line."""
+    print(json.dumps(write_record(name, record)))
 
 
 def best_time(fn, repeats: int, min_seconds: float = 0.0) -> float:

@@ -9,7 +9,8 @@ Captures and reconstructions are cached under ``--out`` (reruns resume; the layo
 so ``--out`` can point at a demo folder: ``OUT/0.125-24v/glossy-blob`` -> ``out/demo``). Prints a markdown table
 (paste it into docs/results.md), writes ``benchmarks/results/quality.json`` (``quality-quick.json``
 with ``--quick``, ``quality-model.json`` with a ``--model`` other than the shipped one, so that a
-smoke run or a candidate model does not replace the full table's record), and ends with the line
+smoke run or a candidate model does not replace the full table's record; a copy goes to
+``OUT/TAG/``, next to the cache, so that concurrent runs with other ``--out`` each keep theirs), and ends with the line
 ``{"tau": 1.0, "results": {SCENE: {METHOD: {"accuracy": a, "completeness": c, "fscore": f}}}}``.
 ``--quick``: 1/32 scale (128 x 94), 12 views, no shadows, window radius 3, 3 iterations, taus
 2.5 / 5 mm (a pixel is ~2.4 mm there).
@@ -34,7 +35,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import RESULTS, machine  # noqa: E402
+from _common import write_record  # noqa: E402
 
 from lumimvs.capture.scenes import scene_names  # noqa: E402
 from lumimvs.demo import DemoConfig, headline, reconstruct_config, run_scene, simulate_capture  # noqa: E402
@@ -125,16 +126,14 @@ def main(argv=None):
     taus = DemoConfig(**base).taus
     tau = 1.0 if 1.0 in taus else taus[0]
     line = {"tau": tau, "results": {s: headline(r, tau) for s, r in results.items()}}
-    RESULTS.mkdir(exist_ok=True)
     name = "quality-quick" if args.quick else "quality" if args.model == "default" else "quality-model"
     if mitsuba:
         name = name.replace("quality", "quality-mitsuba", 1)
     elif given:  # someone else's photos: not the built-in table's record
         name = name.replace("quality", "quality-captures", 1)
-    (RESULTS / f"{name}.json").write_text(json.dumps({
-        **line, "full": results, "robustness": {str(k): v for k, v in robustness.items()}, "config": base,
-        "quick": args.quick, "seconds": time.perf_counter() - t0, "machine": machine(), "date": time.strftime("%Y-%m-%d"),
-    }, indent=2) + "\n")
+    write_record(name, {**line, "full": results, "robustness": {str(k): v for k, v in robustness.items()},
+                        "config": base, "model": str(args.model), "quick": args.quick,
+                        "seconds": time.perf_counter() - t0}, also=args.out / tag)
     print(json.dumps(line))
 
 
