@@ -36,7 +36,7 @@ from lumimvs.features.maps import load_feature_maps
 from lumimvs.features.registry import VIEW_INVARIANT_MEAN_SIGMA, get_method
 from lumimvs.features.transform import FeatureConfig, resolve_device
 from lumimvs.features.transform import run as run_features
-from lumimvs.io.files import check_output_dir, load_npy, write_json_atomic
+from lumimvs.io.files import atomic_folder, check_output_dir, load_npy, write_json_atomic
 from lumimvs.io.images import read_image
 from lumimvs.io.ply import write_points_ply
 from lumimvs.io.provenance import check_rerun
@@ -294,10 +294,8 @@ def take_features(src: str | Path, rec: Path, features: FeatureConfig, capture_d
             shutil.copy2(a, b)
 
     for name in ("masks", "features"):  # features/ last: it marks the maps taken
-        tmp = rec / f".{name}.partial"
-        shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(src / name, tmp, copy_function=link_or_copy)
-        os.replace(tmp, rec / name)
+        with atomic_folder(rec / name) as tmp:
+            shutil.copytree(src / name, tmp, copy_function=link_or_copy, dirs_exist_ok=True)
 
 
 def run(cfg: ReconstructConfig, capture_dir: str | Path, out_dir: str | Path, overwrite: bool = False,

@@ -14,10 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lumimvs.export.folders import atomic_folder
 from lumimvs.export.source import colour_images, load_reconstruction
 from lumimvs.io.colmap import project, write_dense_workspace
-from lumimvs.io.files import write_json_atomic
+from lumimvs.io.files import atomic_folder, write_json_atomic
 
 
 def _round_away(x: np.ndarray) -> np.ndarray:

@@ -18,9 +18,8 @@ import numpy as np
 
 from lumimvs.capture.format import Capture, load_capture
 from lumimvs.errors import LumimvsError
-from lumimvs.export.folders import atomic_folder
 from lumimvs.export.source import check_undistorted, colour_images, load_reconstruction
-from lumimvs.io.files import atomic_path, write_json_atomic
+from lumimvs.io.files import atomic_folder, atomic_path, write_json_atomic
 from lumimvs.io.images import write_png
 from lumimvs.mvs.geometry import cams_from_object
 
