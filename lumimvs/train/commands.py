@@ -153,6 +153,8 @@ def train_config(out: Path, *, resume: bool = False, preset: str | None = None, 
     d["network"] = net or None
     if "init" in fields:  # before the split: a fine-tune's --steps all go to the joint phase
         d["init"] = fields["init"]
+        if steps is None:  # and so do the default steps: a phase not given does not pre-train a branch again
+            steps = d["steps_sensitive"] + d["steps_insensitive"] + d["steps_joint"]
     if steps is not None:
         d.update(_split(steps, net.get("branch", "both"), d.get("init")))
     d.update(fields)
@@ -179,7 +181,8 @@ def register(cli: click.Group) -> None:
     @click.option("--steps", type=click.IntRange(min=1), default=None,
                   help="Total steps, split 1:1:3 over the phases like the paper's 100K+100K+300K "
                        "(a single-branch model or a fine-tune, --init: all joint); --steps-sensitive, "
-                       "--steps-insensitive and --steps-joint override its split. Default: the paper's 500K.")
+                       "--steps-insensitive and --steps-joint override its split (a fine-tune's phases not given: 0). "
+                       "Default: the paper's 500K.")
     @TRAIN
     @NETWORK
     @_noise_options

@@ -286,6 +286,18 @@ def _saved_run(path):
     return cfg.to_dict()
 
 
+@pytest.mark.parametrize("argv, phases", [
+    ([], (0, 0, 500000)),  # the paper's 500 K, all joint
+    (["--steps-joint", "7"], (0, 0, 7)),  # the branch phases do not come back at their defaults
+    (["--steps-insensitive", "3", "--steps-joint", "7"], (0, 3, 7)),
+    (["--steps", "10"], (0, 0, 10)),
+])
+def test_a_fine_tune_trains_only_the_joint_phase_unless_told(argv, phases, stub_run, tmp_path):
+    assert main(["train", "--rig", LITE, "--out", str(tmp_path / "run"), "--init", "default", *argv]) == 0
+    cfg = stub_run["cfg"]
+    assert (cfg["steps_sensitive"], cfg["steps_insensitive"], cfg["steps_joint"]) == phases
+
+
 @pytest.mark.parametrize("argv, diff", SAME_AS_BEFORE_NEW, ids=[" ".join(a) or "none" for a, _ in SAME_AS_BEFORE_NEW])
 def test_generated_options_make_the_config_the_old_options_made(argv, diff, stub_run, tmp_path):
     from lumimvs.train.config import TrainConfig
