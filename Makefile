@@ -26,12 +26,13 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/lumimvs demo --out out/demo
 
+# Two workers (pytest-xdist), each test file on one of them, so that a file's fixtures are built once.
 test: $(STAMP) $(MITSUBA)
-	$(BIN)/python -m pytest -q --durations=30
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=30
 
 # The edit-test loop: everything but the runs marked slow.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check lumimvs tests benchmarks

@@ -149,37 +149,43 @@ def results_table(results: dict) -> str:
 # ----------------------------------------------------------------------------- mesh and viewer
 MESH_DEPTH = 8
 """Poisson depth of the demo's mesh: cells of ~0.5 mm over the object, about a pixel's footprint at 512 x 375."""
-MESH_SAMPLE_SPACING = 0.25
-"""Spacing (mm) of the mesh samples its accuracy is measured on: half the smallest tau (the evaluation's
-default, a fifth of it, took 2.5 min on the 12-view demo at 256 x 188; this, with the Poisson, 38 s)."""
+def mesh_sample_spacing(taus) -> float:
+    """Spacing (mm) of the mesh samples its accuracy is measured on: half the smallest tau, 0.25 mm at the
+    default taus (the evaluation's own default, a fifth of it, took 2.5 min on the 12-view demo at
+    256 x 188; this, with the Poisson, 38 s)."""
+    return min(float(t) for t in taus) / 2
 
 
 def mesh_and_metrics(rec: Path, capture_dir: Path, taus, overwrite: bool = False) -> dict | None:
-    """``REC/mesh.ply`` (redone when older than ``points.ply``) and its metrics against the ground
-    truth (``evaluate.mesh_metrics``) beside the cloud's (``REC/metrics.json``); ``None`` without
-    pymeshlab (the ``mesh`` extra)."""
+    """``REC/mesh.ply`` and its metrics against the ground truth (``evaluate.mesh_metrics``) beside the
+    cloud's (``REC/metrics.json``); ``None`` without pymeshlab (the ``mesh`` extra). Both are redone
+    only when ``points.ply`` has other bytes than those they were made from (``REC/mesh_metrics.json``
+    records its hash): a rerun rewrites the same cloud, and the mesh's evaluation is most of the demo's
+    time on a small capture."""
     try:
         from lumimvs.mesh.poisson import poisson_mesh, write_mesh_ply
     except ImportError:
         return None
     from lumimvs.evaluate.mesh_metrics import evaluate_mesh_against_capture
     from lumimvs.io.ply import read_points_ply
+    from lumimvs.io.provenance import file_sha256
 
     t0 = time.perf_counter()
-    ply, mesh = rec / "points.ply", rec / "mesh.ply"
-    if overwrite or not mesh.is_file() or mesh.stat().st_mtime_ns < ply.stat().st_mtime_ns:
+    ply, mesh, mpath = rec / "points.ply", rec / "mesh.ply", rec / "mesh_metrics.json"
+    spacing, points_sha = mesh_sample_spacing(taus), file_sha256(ply)
+    old = json.loads(mpath.read_text()) if mpath.is_file() and mesh.is_file() and not overwrite else {}
+    if old.get("points_sha256") != points_sha:
         try:
             V, F = poisson_mesh(*read_points_ply(ply), depth=MESH_DEPTH)
         except ImportError:  # pymeshlab is imported when the mesh is made
             return None
         write_mesh_ply(mesh, V, F)
-    mpath = rec / "mesh_metrics.json"
-    old = json.loads(mpath.read_text()) if mpath.is_file() and mpath.stat().st_mtime_ns >= mesh.stat().st_mtime_ns else {}
-    if old.get("tau") == [float(t) for t in taus] and old.get("spacing") == MESH_SAMPLE_SPACING:
+        old = {}
+    if old.get("tau") == [float(t) for t in taus] and old.get("spacing") == spacing:
         m = old  # the mesh has not changed since it was measured
     else:
-        m = evaluate_mesh_against_capture(mesh, capture_dir, list(taus), spacing=MESH_SAMPLE_SPACING)
-        m["spacing"] = MESH_SAMPLE_SPACING
+        m = evaluate_mesh_against_capture(mesh, capture_dir, list(taus), spacing=spacing)
+        m.update(spacing=spacing, points_sha256=points_sha)
         write_json_atomic(mpath, m)
     cloud = json.loads((rec / "metrics.json").read_text())
     return {"mesh": str(mesh), "mesh_metrics": m, "cloud_chamfer": cloud["chamfer"], "seconds": time.perf_counter() - t0}

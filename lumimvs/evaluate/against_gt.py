@@ -45,10 +45,10 @@ class GroundTruth(NamedTuple):
         ``exact_within`` mm, beyond it to the coarse samples, which over-estimates by at most their
         spacing. A nearest-neighbour search far from millions of samples visits most of them: the
         5 K points of a full-on reconstruction took 5.9 s exactly, 1.2 s this way."""
-        d, _ = self.surface_tree.query(points, distance_upper_bound=exact_within)
+        d, _ = self.surface_tree.query(points, distance_upper_bound=exact_within, workers=-1)
         far = ~np.isfinite(d)
         if far.any():
-            d[far], _ = self.coarse_tree.query(points[far])
+            d[far], _ = self.coarse_tree.query(points[far], workers=-1)
         return d
 
 
@@ -108,7 +108,7 @@ def evaluate_reconstruction(points_ply: str | Path, capture_dir: str | Path, tau
     xyz = as_points(read_points_ply(points_ply)[0], f"{points_ply}")
     g = ground_truth(capture_dir)
     d_rec = g.distances(xyz)
-    d_gt, _ = cKDTree(xyz).query(g.visible)
+    d_gt, _ = cKDTree(xyz).query(g.visible, workers=-1)
     m = metrics_from_distances(d_rec, d_gt, [float(t) for t in taus])
     m.update(points=str(points_ply), capture=str(capture_dir))
     if out_dir is not None:

@@ -73,8 +73,8 @@ def point_distances(points, gt_points, gt_visible=None, gt_surface=None) -> tupl
             raise LumimvsError("evaluate: no ground-truth sample is visible")
     else:
         Gv = G
-    d_rec, _ = cKDTree(G if gt_surface is None else as_points(gt_surface, "the ground-truth surface")).query(P, k=1)
-    d_gt, _ = cKDTree(P).query(Gv, k=1)
+    d_rec, _ = cKDTree(G if gt_surface is None else as_points(gt_surface, "the ground-truth surface")).query(P, k=1, workers=-1)
+    d_gt, _ = cKDTree(P).query(Gv, k=1, workers=-1)
     return d_rec, d_gt
 
 
@@ -138,7 +138,7 @@ def write_error_ply(path: str | Path, points, gt_points=None, tau: float = 1.0, 
 
     P = as_points(points, "the reconstruction")
     if distances is None:
-        d, _ = cKDTree(as_points(gt_points, "the ground-truth samples")).query(P, k=1)
+        d, _ = cKDTree(as_points(gt_points, "the ground-truth samples")).query(P, k=1, workers=-1)
     else:
         d = np.asarray(distances, np.float64)
         if d.shape != (len(P),):

@@ -38,8 +38,8 @@ def evaluate_mesh(vertices, faces, gt_points, taus: float | Sequence[float] = 0.
     if len(G) == 0:
         raise LumimvsError("evaluate: no ground-truth samples")
     surface = G if gt_surface is None else np.asarray(gt_surface, np.float64).reshape(-1, 3)
-    d_rec, _ = cKDTree(surface).query(S)
-    d_gt, _ = cKDTree(S).query(G)
+    d_rec, _ = cKDTree(surface).query(S, workers=-1)
+    d_gt, _ = cKDTree(S).query(G, workers=-1)
     return _with_area(metrics_from_distances(d_rec, d_gt, tl[0] if scalar else tl), vertices, faces, len(S))
 
 
@@ -80,7 +80,7 @@ def evaluate_mesh_against_capture(mesh_path: str | Path, capture_dir: str | Path
     S = mesh_samples(V, F, float(spacing or max(min(tl) / 5, 0.1)))  # the ground truth itself is sampled 0.1 mm apart
     g = ground_truth(capture_dir)
     d_rec = g.distances(S)
-    d_gt, _ = cKDTree(S).query(g.visible)
+    d_gt, _ = cKDTree(S).query(g.visible, workers=-1)
     m = _with_area(metrics_from_distances(d_rec, d_gt, tl), V, F, len(S))
     m.update(mesh=str(mesh_path), capture=str(capture_dir))
     return m

@@ -43,7 +43,7 @@ def completeness_by_region(points, samples, normals, tau: float = 1.0, bands: in
         raise LumimvsError(f"completeness_by_region: {nrm.shape} normals for {len(G)} samples")
     if bands < 1:
         raise LumimvsError(f"completeness_by_region: bands must be >= 1, got {bands}")
-    d, _ = cKDTree(P).query(G, k=1)
+    d, _ = cKDTree(P).query(G, k=1, workers=-1)
     hit = d <= tau
     inward = facing_inward(G, nrm)
     z = G[:, 2]

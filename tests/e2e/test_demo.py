@@ -31,9 +31,14 @@ def test_tiny_demo(tiny_demo):
     assert used == {"features": LEARNED_FEATURES_MEAN_SIGMA, "fullon": 0.0, "albedo-normal": 0.0}
     # a rerun resumes everything (no re-simulation, no re-matching) and reports the same numbers
     clouds = {m: (out / m / "points.ply").read_bytes() for m in r}
+    mesh = out / "features" / "mesh.ply"
+    made = mesh.stat().st_mtime_ns
     run_demo(out, DemoConfig(**TINY_DEMO), progress=False)
     assert json.loads(report.read_text().strip().splitlines()[-1]) == last
     assert {m: (out / m / "points.ply").read_bytes() for m in r} == clouds
+    # the same cloud again: its mesh and the mesh's evaluation (most of a small demo's time) are kept
+    assert mesh.stat().st_mtime_ns == made
+    assert json.loads((out / "features" / "mesh_metrics.json").read_text())["spacing"] == min(TINY_DEMO["taus"]) / 2
 
 
 def test_demo_refuses_another_scene_in_the_same_folder(tmp_path, capsys):
