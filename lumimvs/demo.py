@@ -149,10 +149,11 @@ def results_table(results: dict) -> str:
 # ----------------------------------------------------------------------------- mesh and viewer
 MESH_DEPTH = 8
 """Poisson depth of the demo's mesh: cells of ~0.5 mm over the object, about a pixel's footprint at 512 x 375."""
+
+
 def mesh_sample_spacing(taus) -> float:
-    """Spacing (mm) of the mesh samples its accuracy is measured on: half the smallest tau, 0.25 mm at the
-    default taus (the evaluation's own default, a fifth of it, took 2.5 min on the 12-view demo at
-    256 x 188; this, with the Poisson, 38 s)."""
+    """Spacing (mm) of the mesh samples its accuracy is measured on: half the smallest tau (0.25 mm at the
+    default taus). The evaluation's own default, a fifth of it, made the demo's mesh step minutes long."""
     return min(float(t) for t in taus) / 2
 
 
