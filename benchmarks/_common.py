@@ -23,6 +23,16 @@ def machine() -> dict:
             "torch": torch.__version__, "machine": platform.machine(), "keeps_freed_memory": KEEPS_FREED_MEMORY}
 
 
+def point_cloud_paths(recs: list[Path], who: str) -> list[Path]:
+    """``REC/points.ply`` of each reconstruction folder (a file is taken as the cloud itself); exits
+    naming the missing ones."""
+    plys = [rec / "points.ply" if rec.is_dir() else rec for rec in recs]
+    missing = [str(p) for p in plys if not p.is_file()]
+    if missing:
+        raise SystemExit(f"{who}: no such point cloud: {', '.join(missing)}")
+    return plys
+
+
 def print_table(rows: list[dict], columns: list[str]) -> None:
     widths = [max(len(c), *(len(str(r.get(c, ""))) for r in rows)) for c in columns]
     print("| " + " | ".join(c.ljust(w) for c, w in zip(columns, widths)) + " |")

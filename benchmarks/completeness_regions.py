@@ -18,7 +18,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import finish, print_table  # noqa: E402
+from _common import finish, point_cloud_paths, print_table  # noqa: E402
 
 from lumimvs.evaluate.against_gt import ground_truth  # noqa: E402
 from lumimvs.evaluate.regions import completeness_by_region  # noqa: E402
@@ -31,10 +31,7 @@ def main() -> None:
     ap.add_argument("--tau", type=float, default=1.0, help="Completeness distance (mm).")
     ap.add_argument("--bands", type=int, default=4, help="Height bands (equal numbers of samples).")
     args = ap.parse_args()
-    plys = [rec / "points.ply" if rec.is_dir() else rec for rec in args.recs]
-    missing = [str(p) for p in plys if not p.is_file()]
-    if missing:
-        sys.exit(f"completeness_regions: no such point cloud: {', '.join(missing)}")
+    plys = point_cloud_paths(args.recs, "completeness_regions")
     samples = ground_truth(args.gt).visible
     mesh = trimesh.load(args.gt / "gt" / "mesh.ply", force="mesh")
     # the samples lie on the mesh, ~0.1 mm apart; the nearest vertex's normal is the surface's

@@ -16,14 +16,15 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import RESULTS, finish, print_table  # noqa: E402
+from _common import RESULTS, finish, point_cloud_paths, print_table  # noqa: E402
 
+from lumimvs.errors import LumimvsError  # noqa: E402
+from lumimvs.evaluate.against_gt import ground_truth  # noqa: E402
 from lumimvs.evaluate.error_field import by_elevation, field_at, signed_errors, smooth_part  # noqa: E402
-from lumimvs.evaluate.geometry import sample_mesh_surface  # noqa: E402
 from lumimvs.io.files import atomic_path  # noqa: E402
+from lumimvs.io.ply import read_points_ply  # noqa: E402
 
 
 def plot(path: Path, names: list[str], normals: list[np.ndarray], smooth: list[np.ndarray]) -> None:
@@ -73,18 +74,20 @@ def main() -> None:
     ap.add_argument("--tau", type=float, default=1.0, help="Distance (mm) of the accuracy columns.")
     ap.add_argument("--step", type=float, default=20.0, help="Width (deg) of the elevation bands.")
     args = ap.parse_args()
-    plys = [rec / "points.ply" if rec.is_dir() else rec for rec in args.recs]
-    missing = [str(p) for p in plys if not p.is_file()]
-    if missing or not (args.gt / "gt" / "mesh.ply").is_file():
-        sys.exit(f"error_field: no such file: {', '.join(missing) or args.gt / 'gt' / 'mesh.ply'}")
-    mesh = trimesh.load(args.gt / "gt" / "mesh.ply", force="mesh")
-    surface, face_normals = sample_mesh_surface(mesh.vertices, mesh.faces, 0.1)  # as lumimvs evaluate samples it
-    at = surface[:: max(1, len(surface) // 8000)]  # where the smooth parts are compared
+    plys = point_cloud_paths(args.recs, "error_field")
+    try:
+        g = ground_truth(args.gt)  # the dense samples lumimvs evaluate measures against, with their normals
+    except LumimvsError as e:
+        sys.exit(f"error_field: {e}")
+    at = g.surface[:: max(1, len(g.surface) // 8000)]  # where the smooth parts are compared
     names = short_names(args.recs)
     rows, bands, record, normals, smooths, fields = [], [], [], [], [], []
     for rec, ply, name in zip(args.recs, plys, names):
-        points = np.asarray(trimesh.load(ply).vertices, np.float64)
-        keep, s, n = signed_errors(points, surface, face_normals)
+        try:
+            points = read_points_ply(ply)[0]
+        except LumimvsError as e:
+            sys.exit(f"error_field: {e}")
+        keep, s, n = signed_errors(points, g.surface, g.surface_normals, tree=g.surface_tree)
         low = smooth_part(points[keep], s, args.radius)
         q25, q50, q75 = np.percentile(s, [25, 50, 75])
         r = {"reconstruction": name, "points": int(keep.sum()), "left out (> 6 mm)": int((~keep).sum()),

@@ -39,6 +39,8 @@ class GroundTruth(NamedTuple):
     """KD-tree of ``surface``."""
     coarse_tree: cKDTree
     """KD-tree of every 64th sample of ``surface`` (~0.8 mm apart), for points far from it."""
+    surface_normals: np.ndarray
+    """``(M, 3)`` the outward normals of ``surface`` (their faces'), for signed errors."""
 
     def distances(self, points: np.ndarray, exact_within: float = 6.0) -> np.ndarray:
         """Distance of each point ``(N, 3)`` to the surface: exact (to the dense samples) up to
@@ -55,11 +57,11 @@ class GroundTruth(NamedTuple):
 @functools.lru_cache(maxsize=2)
 def _ground_truth(gt: Path, stamp: tuple, spacing: float) -> GroundTruth:
     mesh = trimesh.load(gt / "mesh.ply", force="mesh")
-    surface, _ = sample_mesh_surface(mesh.vertices, mesh.faces, spacing)
+    surface, normals = sample_mesh_surface(mesh.vertices, mesh.faces, spacing)
     visible = np.asarray(trimesh.load(gt / "samples.ply").vertices)
     if len(visible) == 0:
         raise FormatError(gt / "samples.ply", None, "contains no points")
-    return GroundTruth(surface, visible, cKDTree(surface), cKDTree(surface[::64]))
+    return GroundTruth(surface, visible, cKDTree(surface), cKDTree(surface[::64]), normals)
 
 
 def ground_truth(capture_dir: str | Path, spacing: float = 0.1) -> GroundTruth:

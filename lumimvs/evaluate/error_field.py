@@ -20,7 +20,8 @@ from lumimvs.errors import LumimvsError
 from lumimvs.evaluate.geometry import as_points
 
 
-def signed_errors(points, surface, normals, within: float = 6.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def signed_errors(points, surface, normals, within: float = 6.0,
+                  tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Signed distance of each point to dense samples of the true surface.
 
     Args:
@@ -28,6 +29,7 @@ def signed_errors(points, surface, normals, within: float = 6.0) -> tuple[np.nda
         surface: ``(M, 3)`` dense samples of the true surface (well below the errors of interest apart).
         normals: ``(M, 3)`` their outward unit normals.
         within: points farther than this (mm) from every sample are left out (outliers, not a field).
+        tree: the KD-tree of ``surface`` where the caller has one (``GroundTruth.surface_tree``).
     Returns:
         ``(keep (N,) bool, signed (K,) mm, normal (K, 3))`` for the ``K`` kept points: the offset along
         the nearest sample's normal (+ outside) and that normal.
@@ -37,7 +39,7 @@ def signed_errors(points, surface, normals, within: float = 6.0) -> tuple[np.nda
     nrm = np.asarray(normals, np.float64)
     if nrm.shape != S.shape:
         raise LumimvsError(f"signed_errors: {nrm.shape} normals for {len(S)} surface samples")
-    d, i = cKDTree(S).query(P, distance_upper_bound=within, workers=-1)
+    d, i = (cKDTree(S) if tree is None else tree).query(P, distance_upper_bound=within, workers=-1)
     keep = np.isfinite(d)
     i = i[keep]
     return keep, np.einsum("ij,ij->i", P[keep] - S[i], nrm[i]), nrm[i]
