@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ import torch
 
 from lumimvs.cli_types import POSITIVE, POSITIVE_INT, check_number
 from lumimvs.errors import FormatError, LumimvsError
-from lumimvs.mvs.config import PatchMatchConfig
+from lumimvs.mvs.config import MAX_COST, PatchMatchConfig
 from lumimvs.mvs.context import PatchContext
 from lumimvs.mvs.geometry import select_source_views
 from lumimvs.mvs.patchmatch import hypothesis_costs
@@ -68,10 +68,7 @@ def sweep_view(images: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], K,
     if not sources:
         raise LumimvsError(f"cost sweep: view {ref} has no source views")
     ctx = PatchContext(list(images), K, cams_from_object, ref, sources, pm, list(masks))
-    keep = (np.asarray(gt_depth) > 0) & masks[ref].cpu().numpy()
-    grid = np.zeros_like(keep)
-    grid[::cfg.stride, ::cfg.stride] = True
-    y, x = np.nonzero(keep & grid)
+    y, x = swept_pixels(gt_depth, masks[ref].cpu().numpy(), cfg.stride)
     off = cfg.offsets()
     if len(y) == 0:
         return np.zeros((len(off), 0))
@@ -83,6 +80,37 @@ def sweep_view(images: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], K,
     with torch.no_grad():
         costs = hypothesis_costs(ctx, torch.as_tensor(y, device=dev), torch.as_tensor(x, device=dev), depth, normal)
     return costs.cpu().numpy().astype(np.float64)
+
+
+def swept_pixels(gt_depth: np.ndarray, mask: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(y, x)`` of the pixels ``sweep_view`` sweeps, in its column order: every ``stride``-th pixel
+    in both directions inside the mask and the ground truth."""
+    keep = (np.asarray(gt_depth) > 0) & np.asarray(mask, bool)
+    grid = np.zeros_like(keep)
+    grid[::stride, ::stride] = True
+    return np.nonzero(keep & grid)
+
+
+def signed_field(costs: np.ndarray, y, x, gt_depth: np.ndarray, gt_normal_cam: np.ndarray, K,
+                 cam_from_object, cfg: CostSweepConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Where the lowest cost puts each swept pixel's surface: ``(points (P, 3), signed (P,))``.
+
+    ``points`` are the true surface points (object frame) of the pixels with a valid cost at some
+    offset; ``signed`` is the lowest-cost offset's displacement along the true outward normal (mm,
+    + outside), what ``lumimvs.evaluate.error_field`` measures on a reconstruction. The plane moves
+    along the camera axis, so the pixel's point moves by ``offset * ray`` (``ray`` with unit z),
+    which is ``offset * (ray . n)`` along the normal ``n``."""
+    K = np.asarray(K, np.float64)
+    T = np.asarray(cam_from_object, np.float64)
+    costs = np.asarray(costs, np.float64)
+    ok = costs.min(0) < MAX_COST
+    y, x = np.asarray(y)[ok], np.asarray(x)[ok]
+    best = cfg.offsets()[costs[:, ok].argmin(0)]
+    ray = np.stack([(x - K[0, 2]) / K[0, 0], (y - K[1, 2]) / K[1, 1], np.ones(len(x))], 1)
+    n = np.asarray(gt_normal_cam, np.float64)[y, x]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    X = np.asarray(gt_depth, np.float64)[y, x, None] * ray
+    return (X - T[:3, 3]) @ T[:3, :3], best * np.sum(ray * n, 1)
 
 
 def summarize(costs: np.ndarray, cfg: CostSweepConfig) -> dict:
@@ -107,10 +135,13 @@ def summarize(costs: np.ndarray, cfg: CostSweepConfig) -> dict:
             "pixels": int(costs.shape[1])}
 
 
-def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | None = None, device: str = "cpu") -> dict:
+def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | None = None, device: str = "cpu",
+        patchmatch: dict | None = None) -> dict:
     """The sweep of a finished reconstruction (``REC/features``, ``REC/masks``, ``REC/reconstruct.json``)
     of a simulated capture (``gt/views/NN/depth.npy``, ``normal.npy``): ``summarize``'s numbers, the
-    hit rate per view, and the sweep's settings."""
+    hit rate per view, the sweep's settings, and ``signed_field`` over every swept view
+    (``field_points (P, 3)``, ``field_signed (P,)``: numpy arrays, not JSON). ``patchmatch``: settings
+    that replace the reconstruction's own (``{"mean_sigma": 0}`` sweeps the NCC alone)."""
     from lumimvs.capture.format import load_capture
     from lumimvs.features.maps import load_feature_maps
     from lumimvs.io.provenance import file_sha256
@@ -126,7 +157,10 @@ def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | Non
     pm_doc = doc.get("patchmatch")
     if not isinstance(pm_doc, dict):
         raise FormatError(doc_path, None, "no 'patchmatch' settings")
-    pm = PatchMatchConfig(**pm_doc)
+    unknown = sorted(set(patchmatch or {}) - {f.name for f in fields(PatchMatchConfig)})
+    if unknown:
+        raise LumimvsError(f"cost sweep: no PatchMatch setting {', '.join(unknown)}")
+    pm = PatchMatchConfig(**{**pm_doc, **(patchmatch or {})})
     if pm.mean_sigma is None:
         raise FormatError(doc_path, None, "'patchmatch.mean_sigma' is not resolved (written by an older lumimvs?)")
     capture = load_capture(capture_dir)
@@ -137,7 +171,7 @@ def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | Non
     images, masks = load_feature_maps(rec, V, torch.device(device))
     cams = cams_from_object(capture)
     K = capture.rig.camera.K
-    per_view, every = {}, []
+    per_view, every, points, signed = {}, [], [], []
     for v in range(0, V, cfg.view_step):
         gt = capture.root / "gt" / "views" / f"{v:02d}"
         for name in ("depth.npy", "normal.npy"):
@@ -150,7 +184,12 @@ def run(rec_dir: str | Path, capture_dir: str | Path, cfg: CostSweepConfig | Non
         costs = sweep_view(images, masks, K, cams, v, depth, normal, pm, cfg)
         per_view[v] = summarize(costs, cfg)["hit_rate"]
         every.append(costs)
+        y, x = swept_pixels(depth, masks[v].cpu().numpy(), cfg.stride)
+        p, e = signed_field(costs, y, x, depth, normal, K, cams[v], cfg)
+        points.append(p)
+        signed.append(e)
     out = summarize(np.concatenate(every, axis=1), cfg)
     out.update(per_view={f"{v:02d}": r for v, r in per_view.items()}, rec=str(rec), capture=str(capture.root),
+               field_points=np.concatenate(points), field_signed=np.concatenate(signed),
                settings={k: getattr(cfg, k) for k in ("max_offset", "offset_step", "tau", "stride", "view_step")})
     return out

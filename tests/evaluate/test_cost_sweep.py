@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from lumimvs.errors import FormatError, LumimvsError
-from lumimvs.evaluate.cost_sweep import CostSweepConfig, run, summarize, sweep_view
+from lumimvs.evaluate.cost_sweep import CostSweepConfig, run, signed_field, summarize, sweep_view, swept_pixels
 from lumimvs.mvs.config import PatchMatchConfig
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "mvs"))
@@ -66,6 +66,32 @@ def test_a_ground_truth_that_is_too_deep_shows_as_that_offset(sphere):
     assert summarize(costs, cfg)["hit_rate"] < 0.1
 
 
+def test_the_signed_field_puts_a_too_deep_ground_truth_outside_by_its_offset(sphere):
+    """With the ground truth 3 px too deep, the cost puts the surface 3 px nearer the camera: the field
+    is that offset along the camera axis, projected on the true normal (+ outside), at the true points."""
+    s, foot = sphere, sphere["footprint"]
+    cfg = CostSweepConfig(max_offset=6 * foot, offset_step=0.5 * foot, tau=foot, stride=3)
+    masks = [torch.from_numpy(v[3]) for v in s["views"]]
+    pm = PatchMatchConfig(mean_sigma=0.5, num_source_views=4, window_radius=2)
+    _, depth, normal, hit = s["views"][0]
+    d = np.where(hit, depth + 3 * foot, 0.0)
+    n_cam = normal.transpose(1, 2, 0)
+    costs = sweep_view([v[0] for v in s["views"]], masks, s["K"], s["cams"], 0, d, n_cam, pm, cfg)
+    y, x = swept_pixels(d, masks[0].numpy(), cfg.stride)
+    assert costs.shape[1] == len(y)
+    points, signed = signed_field(costs, y, x, d, n_cam, s["K"], s["cams"][0], cfg)
+    K, T = np.asarray(s["K"]), np.asarray(s["cams"][0])
+    ray = np.stack([(x - K[0, 2]) / K[0, 0], (y - K[1, 2]) / K[1, 1], np.ones(len(x))], 1)
+    n = n_cam[y, x] / np.linalg.norm(n_cam[y, x], axis=1, keepdims=True)
+    expected = -3 * foot * np.sum(ray * n, 1)  # the truth is 3 px nearer: outside, by the ray's share on n
+    assert np.median(signed - expected) == pytest.approx(0.0, abs=1e-9)
+    assert np.median(signed) > 1.5 * foot  # 3 px along the axis, ~60 % of it along the normal
+    # the points are where the (shifted) ground truth puts them, on the sphere 3 px further out
+    radius = np.linalg.norm((d[y, x, None] * ray - T[:3, 3]) @ T[:3, :3], axis=1)
+    np.testing.assert_allclose(np.linalg.norm(points, axis=1), radius)
+    assert np.median(radius) > 50.0 + foot
+
+
 def test_summarize_by_hand():
     cfg = CostSweepConfig(max_offset=2.0, offset_step=0.5, tau=0.5)
     off = cfg.offsets()
@@ -89,6 +115,13 @@ def test_run_on_a_reconstruction_and_its_errors(small_rec, tmp_path):
     foot = 2.0  # mm: about a pixel of these 123 x 90 views
     cfg = CostSweepConfig(max_offset=6 * foot, offset_step=foot / 2, tau=foot, stride=2, view_step=3)
     out = run(rec, cap, cfg)
+    assert out["field_points"].shape == (len(out["field_signed"]), 3)
+    assert len(out["field_signed"]) >= out["pixels"] - 5  # only pixels invalid at every offset drop out
+    assert np.median(np.abs(out["field_signed"])) <= foot  # hits: the field is near zero
+    with_mean = run(rec, cap, cfg, patchmatch={"mean_sigma": 0.5})  # photos: the reconstruction had NCC only
+    assert with_mean["cost_at_truth"] > out["cost_at_truth"]  # the mean term adds its share
+    with pytest.raises(LumimvsError, match="no PatchMatch setting mean_sgima"):
+        run(rec, cap, cfg, patchmatch={"mean_sgima": 0.0})
     assert sorted(out["per_view"]) == [f"{v:02d}" for v in range(0, len(doc["views"]), 3)]
     assert out["pixels"] > 100
     assert out["hit_rate"] > 2 * out["chance"]  # full-on photos of a painted object pin the depth
