@@ -60,25 +60,31 @@ def setting(text: str) -> tuple[str, float | int | str]:
 
 
 def compare_fields(points, signed, rec: Path, g, radius: float) -> tuple[dict, dict]:
-    """The sweep's field against the reconstruction's measured signed error: the correlation of their
-    smooth parts at the true surface's samples, their stds, and each one's median per elevation band."""
+    """The sweep's field, and where ``REC/points.ply`` exists the reconstruction's measured signed
+    error beside it: the correlation of their smooth parts at the true surface's samples, their stds,
+    and each one's median per elevation band."""
     import numpy as np
 
     from lumimvs.evaluate.error_field import by_elevation, field_at, signed_errors
     from lumimvs.io.ply import read_points_ply
 
-    pts = read_points_ply(rec / "points.ply")[0]
-    keep, s, _ = signed_errors(pts, g.surface, g.surface_normals, tree=g.surface_tree)
     step = max(1, len(g.surface) // 6000)
     at, at_n = g.surface[::step], g.surface_normals[::step]
-    meas, swept = field_at(pts[keep], s, at, radius), field_at(points, signed, at, radius)
-    ok = np.isfinite(meas) & np.isfinite(swept)
+    fields = {"swept": field_at(points, signed, at, radius)}
+    if (rec / "points.ply").is_file():
+        pts = read_points_ply(rec / "points.ply")[0]
+        keep, s, _ = signed_errors(pts, g.surface, g.surface_normals, tree=g.surface_tree)
+        fields["rec"] = field_at(pts[keep], s, at, radius)
+    ok = np.all([np.isfinite(f) for f in fields.values()], 0)
     if ok.sum() < 3:
         return {}, {}
-    summary = {"field corr.": round(float(np.corrcoef(meas[ok], swept[ok])[0, 1]), 3),
-               "field std swept / rec": f"{swept[ok].std():.2f} / {meas[ok].std():.2f}"}
+    summary = {}
+    if "rec" in fields:
+        swept, meas = fields["swept"][ok], fields["rec"][ok]
+        summary = {"field corr.": round(float(np.corrcoef(meas, swept)[0, 1]), 3),
+                   "field std swept / rec": f"{swept.std():.2f} / {meas.std():.2f}"}
     bands = {name: {f"{b['elevation_from']:.0f}..{b['elevation_to']:.0f}": round(b["median"], 2)
-                    for b in by_elevation(f[ok], at_n[ok], 1.0, 20.0)} for name, f in (("swept", swept), ("rec", meas))}
+                    for b in by_elevation(f[ok], at_n[ok], 1.0, 20.0)} for name, f in fields.items()}
     return summary, bands
 
 
@@ -112,8 +118,7 @@ def main() -> None:
         t0 = time.perf_counter()
         try:
             out = run(rec, args.gt, cfg, patchmatch=dict(args.set))
-            field, bands = compare_fields(out.pop("field_points"), out.pop("field_signed"), rec, g, args.radius) \
-                if (rec / "points.ply").is_file() else ({}, {})
+            field, bands = compare_fields(out.pop("field_points"), out.pop("field_signed"), rec, g, args.radius)
         except LumimvsError as e:
             sys.exit(f"cost_sweep: {e}")
         band_rows += [{"rec": f"{rec} ({who})", **b} for who, b in bands.items()]

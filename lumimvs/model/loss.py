@@ -64,6 +64,21 @@ def regularizer(weight: torch.Tensor | None, kind: str = "fro") -> torch.Tensor:
     raise ValueError(f"kind must be 'fro', 'l1' or 'rows', got {kind!r}")
 
 
+def consistency_loss(h1: torch.Tensor, h2: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    """How differently neighbouring points' features differ in two views, relative to how much they differ.
+
+    ``h1, h2 (G, c, d)``: ``G`` clusters of ``c`` neighbouring points in views 1 and 2. Per cluster,
+    ``D = h - mean over the cluster``; the term is ``|D1 - D2|^2 / (|D1|^2 + |D2|^2)``, averaged over
+    the clusters: 0 when the features within a cluster differ in the same way in both views (a window
+    of them correlates alike), 2 when the differences are opposite. A feature offset shared by a
+    cluster costs nothing (the NCC ignores it too), nor does a scale common to both views."""
+    d1 = h1 - h1.mean(dim=1, keepdim=True)
+    d2 = h2 - h2.mean(dim=1, keepdim=True)
+    num = (d1 - d2).pow(2).sum(dim=(1, 2))
+    den = d1.pow(2).sum(dim=(1, 2)) + d2.pow(2).sum(dim=(1, 2))
+    return (num / (den + eps)).mean()
+
+
 def total_loss(h1: torch.Tensor, h2: torch.Tensor, combine_weight: torch.Tensor | None, lam: float = 3.0,
                reg_kind: str = "fro") -> torch.Tensor:
     """``L = e1_loss(h1, h2) + lam * regularizer(combine_weight)`` (the paper: ``lam = 3``)."""

@@ -31,7 +31,9 @@ LATER_FIELDS = {"occlusion": 0.0, "init": None, "metal_share": 0.0, "max_pair_an
                 "conductor_share": 0.0, "conductor_fresnel": "exact", "exact_dielectric_share": 0.0,
                 "coat_share": 0.0, "correlated_masking_share": 0.0,
                 "coat_brushed_metals": True, "led_position_sigma": 0.0,
-                "led_size": 0.0, "led_size_samples": 4, "pattern_lr": None}
+                "led_size": 0.0, "led_size_samples": 4, "pattern_lr": None, "consistency_weight": 0.0,
+                "consistency_clusters": 4, "consistency_cluster_size": 5, "consistency_radius": 2.0,
+                "consistency_max_pair_angle": 50.0}
 #: Readings of the regulariser (``lumimvs.model.loss.regularizer``).
 REG_KINDS = ("fro", "l1", "rows")
 
@@ -65,6 +67,26 @@ class TrainConfig:
     from a trained model moves its patterns little at the networks' rate; a higher rate here lets
     them follow a new generator without unsettling the networks after them (``docs/results.md``,
     "Averaging fine-tunes, and a fine-tune that moves the patterns")."""
+
+    consistency_weight: float = bounded(0.0, NON_NEGATIVE)
+    """Weight of the local-consistency term (``lumimvs.model.loss.consistency_loss``) beside ``L_main``
+    in the joint phase: each step also draws ``consistency_clusters`` clusters of neighbouring points
+    and asks their features to differ from each other alike in both views, which is what the stereo's
+    NCC compares over a window (0 = off, the paper's loss; docs/results.md, "The bias is in the cost
+    at the true plane")."""
+
+    consistency_clusters: int = bounded(4, POSITIVE_INT)
+    """Clusters per step of the consistency term."""
+
+    consistency_cluster_size: int = bounded(5, click.IntRange(min=2))
+    """Points per cluster of the consistency term."""
+
+    consistency_radius: float = bounded(2.0, POSITIVE)
+    """Largest distance (mm) of a consistency cluster's points from its anchor: about the stereo's
+    window on the surface (11 pixels of 0.35 mm at 512 x 375)."""
+
+    consistency_max_pair_angle: float = bounded(50.0, finite(0, 180, min_open=True))
+    """Largest turntable angle (degrees) between a consistency cluster's two views: the stereo's sources."""
 
     lam: float = bounded(3.0, NON_NEGATIVE)
     """Weight of the regulariser ``||W_combine||`` in the joint phase (the paper: 3)."""

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from lumimvs.errors import LumimvsError
-from lumimvs.model.loss import e1_loss, total_loss
+from lumimvs.model.loss import consistency_loss, e1_loss, total_loss
 from lumimvs.model.network import FeatureNet
 from lumimvs.train.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, save_checkpoint
 from lumimvs.train.distributed import SINGLE, Dist
@@ -70,15 +70,22 @@ def pattern_parameters(net: FeatureNet) -> list[torch.nn.Parameter]:
 
 def phase_loss(net: FeatureNet, phase: str, x: torch.Tensor, v: torch.Tensor, cfg, model: torch.nn.Module | None = None):
     """(total loss, L_main) of one batch ``x (k, 2, L)``, ``v (k, 2, V)``; the forward pass runs
-    through ``model`` (``net`` in its DDP wrapper) when given."""
+    through ``model`` (``net`` in its DDP wrapper) when given. Rows beyond ``cfg.k`` (the joint phase
+    with ``consistency_weight``) are clusters of ``cfg.consistency_cluster_size`` neighbours, scored by
+    ``consistency_loss`` only."""
     fwd = model if model is not None else net
     if phase == "joint":
         h = fwd(x, v)
-        main = e1_loss(h[:, 0], h[:, 1])
-        if net.combine_weight is None or cfg.lam == 0:
-            return main, main
-        return total_loss(h[:, 0], h[:, 1], net.combine_weight, cfg.lam, cfg.reg_kind), main
-    h = fwd(x, v, branch=phase)
+        k = cfg.k
+        main = e1_loss(h[:k, 0], h[:k, 1])
+        loss = main if net.combine_weight is None or cfg.lam == 0 else \
+            total_loss(h[:k, 0], h[:k, 1], net.combine_weight, cfg.lam, cfg.reg_kind)
+        if len(h) > k:
+            c = cfg.consistency_cluster_size
+            hc = h[k:].reshape(-1, c, 2, h.shape[-1])
+            loss = loss + cfg.consistency_weight * consistency_loss(hc[:, :, 0], hc[:, :, 1])
+        return loss, main
+    h = fwd(x, v, branch=phase)[:cfg.k]
     main = e1_loss(h[:, 0], h[:, 1])
     return main, main
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from lumimvs.model.loss import e1_loss, pairwise_distances, regularizer, total_loss
+from lumimvs.model.loss import consistency_loss, e1_loss, pairwise_distances, regularizer, total_loss
 
 
 def e1_reference(h1, h2):
@@ -110,3 +110,33 @@ def test_regularizer_and_total_loss():
     assert total_loss(h1, h2, None).item() == pytest.approx(e1_loss(h1, h2).item())
     with pytest.raises(ValueError):
         e1_loss(h1, h2[:5])
+
+
+def consistency_reference(h1, h2):
+    """``consistency_loss`` as loops in double precision: per cluster, the differences to its mean."""
+    out = []
+    for a, b in zip(h1.tolist(), h2.tolist()):
+        c, d = len(a), len(a[0])
+        ma = [sum(p[j] for p in a) / c for j in range(d)]
+        mb = [sum(p[j] for p in b) / c for j in range(d)]
+        da = [[p[j] - ma[j] for j in range(d)] for p in a]
+        db = [[p[j] - mb[j] for j in range(d)] for p in b]
+        num = sum((x - y) ** 2 for ra, rb in zip(da, db) for x, y in zip(ra, rb))
+        den = sum(x * x for r in da for x in r) + sum(y * y for r in db for y in r)
+        out.append(num / den)
+    return sum(out) / len(out)
+
+
+def test_consistency_loss_against_loops_and_its_fixed_points():
+    g = torch.Generator().manual_seed(0)
+    h1 = torch.randn(3, 5, 4, generator=g, dtype=torch.float64)
+    h2 = torch.randn(3, 5, 4, generator=g, dtype=torch.float64)
+    assert float(consistency_loss(h1, h2)) == pytest.approx(consistency_reference(h1, h2), rel=1e-12)
+    offset = torch.randn(3, 1, 4, generator=g, dtype=torch.float64)
+    assert float(consistency_loss(h1, h1 + offset)) == pytest.approx(0.0, abs=1e-12)  # a shared offset costs nothing
+    assert float(consistency_loss(h1, 3 * h1)) == pytest.approx(4 / 10)                  # a scale between views: (1-3)^2 / (1+9)
+    assert float(consistency_loss(5 * h1, 5 * h2)) == pytest.approx(float(consistency_loss(h1, h2)))  # a common one: nothing
+    assert float(consistency_loss(h1, -h1)) == pytest.approx(2.0)                        # opposite differences: the most
+    h1.requires_grad_(True)
+    h2.requires_grad_(True)
+    assert torch.autograd.gradcheck(consistency_loss, (h1, h2))

@@ -426,3 +426,53 @@ def test_resume_with_a_pattern_lr_is_exact(tmp_path, reference):
     assert not torch.equal(weights(tmp_path / "ref")["sensitive_patterns.weight"],  # the rate reached the run
                            weights(reference)["sensitive_patterns.weight"])
     assert json.loads((tmp_path / "ref" / "config.json").read_text())["config"]["pattern_lr"] == 3e-3
+
+
+def test_the_consistency_term_scores_its_clusters_and_leaves_the_main_batch_as_it_was():
+    """With ``consistency_weight`` each draw appends clusters of neighbours after the unchanged main
+    batch, and the joint loss is ``L_main`` of the main batch plus the weighted consistency of the
+    clusters (the pre-training phases score the main batch only)."""
+    import numpy as np
+
+    from lumimvs.model.loss import consistency_loss, e1_loss
+    from lumimvs.model.network import FeatureNet
+    from lumimvs.train.loop import phase_loss
+
+    plain = lightstage.LightstageTask(small_cfg(k=6))
+    cfg = small_cfg(k=6, consistency_weight=2.5, consistency_clusters=2, consistency_cluster_size=3)
+    task = lightstage.LightstageTask(cfg)
+    x0, v0 = plain.sampler(np.random.default_rng(4))()
+    x, v = task.sampler(np.random.default_rng(4))()
+    assert x.shape[0] == 6 + 2 * 3 and v.shape[0] == 6 + 2 * 3
+    np.testing.assert_array_equal(x[:6], x0)
+    np.testing.assert_array_equal(v[:6], v0)
+    for g in range(2):  # a cluster is seen at one pair of angles
+        rows = v[6 + 3 * g: 9 + 3 * g]
+        np.testing.assert_array_equal(rows, np.broadcast_to(rows[:1], rows.shape))
+    net = FeatureNet(task.network_config()).eval()
+    xt, vt = torch.from_numpy(x), torch.from_numpy(v)
+    with torch.no_grad():
+        loss, main = phase_loss(net, "joint", xt, vt, task.config)
+        h = net(xt, vt)
+        hc = h[6:].reshape(2, 3, 2, -1)
+        want_main = e1_loss(h[:6, 0], h[:6, 1])
+        reg = cfg.lam * torch.linalg.norm(net.combine_weight)
+        want = want_main + reg + 2.5 * consistency_loss(hc[:, :, 0], hc[:, :, 1])
+        assert float(main) == pytest.approx(float(want_main), rel=1e-6)
+        assert float(loss) == pytest.approx(float(want), rel=1e-6)
+        pre, pre_main = phase_loss(net, "sensitive", xt, vt, task.config)
+        hs = net(xt, vt, branch="sensitive")[:6]
+        assert float(pre) == float(pre_main) == pytest.approx(float(e1_loss(hs[:, 0], hs[:, 1])), rel=1e-6)
+    assert lightstage.consistency_sampling(small_cfg()) is None
+    s = lightstage.consistency_sampling(cfg)
+    assert (s.cluster_size, s.cluster_radius, s.max_pair_angle) == (3, 2.0, 50.0)
+
+
+def test_a_run_with_the_consistency_term_resumes_exactly(tmp_path):
+    cfg = dict(consistency_weight=5.0, consistency_clusters=2, consistency_cluster_size=3)
+    run(small_cfg(**cfg), tmp_path / "ref", progress=False)
+    run(small_cfg(**cfg), tmp_path / "cut", progress=False, stop_at=11)
+    run(small_cfg(**cfg), tmp_path / "cut", resume=True, progress=False)
+    assert_same_weights(weights(tmp_path / "cut"), weights(tmp_path / "ref"))
+    with pytest.raises(FormatError, match="consistency_cluster_size"):
+        TrainConfig(rig=LITE, consistency_cluster_size=1).validate()

@@ -46,6 +46,18 @@ def sampling_config(cfg: TrainConfig) -> SamplingConfig:
     return SamplingConfig(**{f: getattr(cfg, f) for f in SAMPLING_FIELDS})
 
 
+def consistency_sampling(cfg: TrainConfig) -> SamplingConfig | None:
+    """The distribution of the consistency term's clusters (``TrainConfig.consistency_weight``): the
+    training distribution's physics, as clusters of neighbours seen from views within the stereo's
+    reach; ``None`` without the term. The joint phase only uses them, but they are drawn in every
+    phase, so that a run's random stream does not depend on where a phase starts."""
+    if cfg.consistency_weight <= 0:
+        return None
+    return SamplingConfig(**{**{f: getattr(cfg, f) for f in SAMPLING_FIELDS},
+                             "cluster_size": cfg.consistency_cluster_size, "cluster_radius": cfg.consistency_radius,
+                             "max_pair_angle": cfg.consistency_max_pair_angle})
+
+
 class LightstageTask(Task):
     """Train ``FeatureNet`` for a rig (``TrainConfig.rig``) on rendered lumitexels."""
 
@@ -77,10 +89,17 @@ class LightstageTask(Task):
     def sampler(self, rng: np.random.Generator) -> Draw:
         rig, k, sampling = self.rig, self.config.k, sampling_config(self.config)
         buf = np.empty((2 * k, 1, rig.n_leds), np.float32)  # reused: the renderer writes in place
+        clusters = consistency_sampling(self.config)
+        n_c = self.config.consistency_clusters * self.config.consistency_cluster_size
+        buf_c = np.empty((2 * n_c, 1, rig.n_leds), np.float32) if clusters is not None else None
 
         def draw():
             batch = sample_training_batch(rig, k, rng, sampling, out=buf)
-            return batch.lumitexels, batch.view_spec
+            if clusters is None:
+                return batch.lumitexels, batch.view_spec
+            more = sample_training_batch(rig, n_c, rng, clusters, out=buf_c)  # after the main batch: its draws are as before
+            return (np.concatenate([batch.lumitexels, more.lumitexels]),
+                    np.concatenate([batch.view_spec, more.view_spec]))
 
         return draw
 
