@@ -272,7 +272,8 @@ def register(cli: click.Group) -> None:
                        + (f", pairs within {s.max_pair_angle:g} deg" if s.max_pair_angle is not None else "")
                        + (f", clusters of {s.cluster_size} within {s.cluster_radius:g} mm" if s.cluster_size > 1 else "")
                        + (f", physical noise {noise.to_dict()}" if noise is not None else "")
-                       + "".join(f", {key} {val:g}" for key, val in randomisation.items()) + ")")
+                       + "".join(f", {key} {val:g}" for key, val in randomisation.items()) + ")"
+                       + (f"; consistency {res['consistency']:.4f} +- {res['consistency_stderr']:.4f}" if "consistency" in res else ""))
 
     @cli.command("snapshot")
     @click.option("--run", "run_dir", type=click.Path(path_type=Path), required=True, help="Training run folder.")

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from lumimvs.model.loss import e1_loss
+from lumimvs.model.loss import consistency_loss, e1_loss
 from lumimvs.model.network import FeatureNet, RigMismatchError
 from lumimvs.model.sensor_noise import SensorNoiseConfig, noisy_measurements
 from lumimvs.render.sampling import SamplingConfig, sample_training_batch
@@ -61,7 +61,9 @@ def evaluate_model(net: FeatureNet, rig, n_batches: int = DEFAULT_BATCHES, k: in
 
     Returns:
         ``{"l_main": mean, "stderr": std / sqrt(batches), "std": per-batch std, "k", "batches",
-        "seed", "branch", "rig_name", "rig_fingerprint"}``. The network's train/eval mode is
+        "seed", "branch", "rig_name", "rig_fingerprint"}``; with clusters (``sampling.cluster_size``
+        dividing ``k``) also ``consistency`` and ``consistency_stderr``: ``consistency_loss`` of the
+        clusters, what the training's consistency term scores. The network's train/eval mode is
         restored afterwards.
 
     Raises:
@@ -84,6 +86,9 @@ def evaluate_model(net: FeatureNet, rig, n_batches: int = DEFAULT_BATCHES, k: in
     was_training = net.training
     net.eval()
     losses = np.empty(n_batches)
+    c = sampling.cluster_size
+    clustered = c > 1 and k % c == 0
+    cons = np.empty(n_batches)
     noise_gen = None
     if sensor_noise is not None:
         noise_gen = torch.Generator(device="cpu")
@@ -98,10 +103,15 @@ def evaluate_model(net: FeatureNet, rig, n_batches: int = DEFAULT_BATCHES, k: in
             else:
                 h = net.features_from_measurements(*_noisy_measure(net, x, branch, sensor_noise, noise_gen), v, branch)
             losses[b] = float(e1_loss(h[:, 0], h[:, 1]))
+            if clustered:
+                hc = h.reshape(k // c, c, 2, h.shape[-1])
+                cons[b] = float(consistency_loss(hc[:, :, 0], hc[:, :, 1]))
     finally:
         net.train(was_training)
     std = float(losses.std(ddof=1))
     extra = {} if sensor_noise is None else {"sensor_noise": sensor_noise.to_dict()}
+    if clustered:
+        extra.update(consistency=float(cons.mean()), consistency_stderr=float(cons.std(ddof=1) / math.sqrt(n_batches)))
     return {**extra,
         "l_main": float(losses.mean()), "stderr": std / math.sqrt(n_batches), "std": std, "k": int(k),
         "batches": int(n_batches), "seed": int(seed), "branch": branch, "rig_name": rig.name,

@@ -134,3 +134,25 @@ def test_physical_noise_is_seeded_and_only_where_asked(lite):
     assert evaluate_model(net, lite, n_batches=3) == clean  # and does not leak into the clean measure
     single = evaluate_model(net, lite, n_batches=3, sensor_noise=cfg, branch="insensitive")
     assert single["branch"] == "insensitive"
+
+
+def test_clusters_are_also_scored_by_the_consistency_term(lite):
+    """With clusters the held-out set also gives ``consistency_loss`` of each batch's clusters, drawn
+    from the same held-out stream; without them (or when the clusters do not divide ``k``) it is absent."""
+    from lumimvs.model.loss import consistency_loss
+    from lumimvs.render.sampling import SamplingConfig, sample_training_batch
+
+    net = _net(lite)
+    cl = SamplingConfig(cluster_size=5, cluster_radius=2.0, max_pair_angle=50.0)
+    res = evaluate_model(net, lite, n_batches=3, k=10, sampling=cl)
+    rng, vals = heldout_rng(), []
+    net.eval()
+    with torch.no_grad():
+        for _ in range(3):
+            b = sample_training_batch(lite, 10, rng, cl)
+            h = net(torch.from_numpy(b.lumitexels), torch.from_numpy(b.view_spec)).reshape(2, 5, 2, -1)
+            vals.append(float(consistency_loss(h[:, :, 0], h[:, :, 1])))
+    assert res["consistency"] == pytest.approx(np.mean(vals), rel=1e-5)
+    assert 0 < res["consistency"] < 2
+    assert "consistency" not in evaluate_model(net, lite, n_batches=3, k=10)
+    assert "consistency" not in evaluate_model(net, lite, n_batches=3, k=12, sampling=cl)
