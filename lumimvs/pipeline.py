@@ -10,6 +10,7 @@ a killed reconstruction resumes where it stopped (per view for PatchMatch)::
     REC/mvs/photometric/{depth,normal}/NN.npy     photometric pass, per view
     REC/mvs/{depth,normal,cost,colmap,preview}/   geometric pass (the final maps), per view
     REC/points.ply                                fused points, object frame, with normals, colour, views
+    REC/fusion.json                               what the points were fused from (a rerun on the same maps keeps them)
     REC/reconstruct.json                          the resolved configuration (written last)
 
 Every record says what it was made from (``made_from``, ``lumimvs.io.provenance``): a rerun reuses
@@ -39,7 +40,7 @@ from lumimvs.features.transform import run as run_features
 from lumimvs.io.files import atomic_folder, check_output_dir, load_npy, write_json_atomic
 from lumimvs.io.images import read_image
 from lumimvs.io.ply import write_points_ply
-from lumimvs.io.provenance import check_rerun
+from lumimvs.io.provenance import check_rerun, file_sha256, stats_digest
 from lumimvs.mvs.fusion import FusionConfig, fuse
 from lumimvs.mvs.geometry import cams_from_object
 from lumimvs.mvs.maps import read_maps, write_maps
@@ -258,13 +259,38 @@ def reconstruct_source(source: Source, pm: PatchMatchConfig, fusion: FusionConfi
     final_dir = patchmatch_views(images, masks, K, cams, pm, rec, overwrite, progress, made_from)
     timings["patchmatch_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    ply, n_points = fuse_maps(source, final_dir, K, cams, fusion, rec, made_from, overwrite)
+    timings["fusion_s"] = time.perf_counter() - t0
+    return Reconstruction(ply, n_points, pm, made_from, timings)
+
+
+def fuse_maps(source: Source, final_dir: Path, K, cams, fusion: FusionConfig, rec: Path, made_from: dict,
+              overwrite: bool = False) -> tuple[Path, int]:
+    """Fuse the final depth and normal maps into ``REC/points.ply``; ``(path, points)``.
+
+    ``REC/fusion.json`` records the fusion settings, the maps' identity (names, sizes, times) and the
+    cloud's SHA-256: a rerun on the same maps with the same settings keeps the cloud it finds (its
+    bytes and time), so nothing downstream sees a new one."""
+    V = source.num_views
+    files = [final_dir / kind / f"{v:02d}.npy" for v in range(V) for kind in ("depth", "normal")]
+    inputs = {"fusion": dataclasses.asdict(fusion), "made_from": made_from, "maps": stats_digest(final_dir, files)}
+    ply, record = rec / "points.ply", rec / "fusion.json"
+    if not overwrite and ply.is_file() and record.is_file():
+        try:
+            old = json.loads(record.read_text())
+        except json.JSONDecodeError:
+            old = None
+        if isinstance(old, dict) and old.get("inputs") == json.loads(json.dumps(inputs)) \
+                and old.get("points_sha256") == file_sha256(ply) and isinstance(old.get("points"), int):
+            return ply, old["points"]
     maps = [read_maps(final_dir, f"{v:02d}") for v in range(V)]
     pts = fuse([d for d, _ in maps], [n for _, n in maps], K, cams, source.colour_images(rec), fusion)
     if len(pts) == 0:
         raise LumimvsError(f"{rec}: fusion produced no points (no view pair agreed); check the depth maps in {final_dir}")
-    ply = write_points_ply(rec / "points.ply", pts.xyz, normal=pts.normal, color=pts.color, views=pts.views)
-    timings["fusion_s"] = time.perf_counter() - t0
-    return Reconstruction(ply, len(pts), pm, made_from, timings)
+    record.unlink(missing_ok=True)  # a cloud without its record is fused again
+    ply = write_points_ply(ply, pts.xyz, normal=pts.normal, color=pts.color, views=pts.views)
+    write_json_atomic(record, {"inputs": inputs, "points": len(pts), "points_sha256": file_sha256(ply)})
+    return ply, len(pts)
 
 
 def take_features(src: str | Path, rec: Path, features: FeatureConfig, capture_dir: str | Path) -> None:

@@ -1,6 +1,9 @@
 """End to end on a tiny capture: simulate -> features -> PatchMatch -> fusion -> evaluate."""
 
+import dataclasses
+import hashlib
 import json
+import os
 
 import numpy as np
 import pytest
@@ -35,8 +38,22 @@ def test_fullon_reconstruction_of_a_textured_object(textured_capture, tmp_path, 
     assert m["accuracy"][0] > 0.8 and m["completeness"][1] > 0.6, m
     for f in ("metrics.json", "errors.ply", "errors.png", "reconstruct.json", "mvs/depth/00.npy", "mvs/preview/00_depth.png"):
         assert (tmp_path / "rec" / f).exists(), f
-    # rerun: every stage is found finished, the points are rewritten identically
-    before = ply.read_bytes()
+    # rerun: every stage is found finished, and the cloud is kept as it is (not even rewritten)
+    before, stamp = ply.read_bytes(), ply.stat().st_mtime_ns
+    assert run(cfg, textured_capture, tmp_path / "rec", progress=False).read_bytes() == before
+    assert ply.stat().st_mtime_ns == stamp
+    fused = json.loads((tmp_path / "rec" / "fusion.json").read_text())
+    assert fused["points"] == m["n_points"] and fused["points_sha256"] == hashlib.sha256(before).hexdigest()
+    # other fusion settings, a changed depth map or a damaged cloud fuse again
+    looser = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, min_num_pixels=cfg.fusion.min_num_pixels + 1))
+    assert run(looser, textured_capture, tmp_path / "rec", progress=False).read_bytes() != before
+    assert run(cfg, textured_capture, tmp_path / "rec", progress=False).read_bytes() == before
+    stamp = ply.stat().st_mtime_ns
+    depth = tmp_path / "rec" / "mvs" / "depth" / "04.npy"
+    os.utime(depth, ns=(depth.stat().st_atime_ns, depth.stat().st_mtime_ns + 10**9))
+    assert run(cfg, textured_capture, tmp_path / "rec", progress=False).read_bytes() == before
+    assert ply.stat().st_mtime_ns != stamp
+    ply.write_bytes(before[:-12])
     assert run(cfg, textured_capture, tmp_path / "rec", progress=False).read_bytes() == before
     settings = tmp_path / "rec" / "mvs" / "patchmatch.json"  # as an older lumimvs wrote it, without later options
     old = json.loads(settings.read_text())
