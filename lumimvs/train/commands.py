@@ -8,6 +8,7 @@ and bounded by its field. The tables below only give metavars and the names olde
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -151,6 +152,9 @@ def train_config(out: Path, *, resume: bool = False, preset: str | None = None, 
     if not resume and branch in ("sensitive", "insensitive"):
         net.setdefault("m_insensitive" if branch == "sensitive" else "m_sensitive", 0)
     d["network"] = net or None
+    if "init" in fields and not resume:  # a fine-tune's network is its init model's, unless the options say otherwise
+        net = {**_init_network_shape(fields["init"]), **net}
+        d["network"] = net or None
     if "init" in fields:  # before the split: a fine-tune's --steps all go to the joint phase
         d["init"] = fields["init"]
         if steps is None:  # and so do the default steps: a phase not given does not pre-train a branch again
@@ -161,6 +165,20 @@ def train_config(out: Path, *, resume: bool = False, preset: str | None = None, 
     sensor = _sensor_noise(noise_kind, base.sensor_noise, dict(noise or {}))
     d["sensor_noise"] = None if sensor is None else sensor.to_dict()
     return TrainConfig.from_dict(d)
+
+
+def _init_network_shape(spec: str) -> dict:
+    """The measurement split and branch of the model ``spec`` (its card) where they differ from
+    ``NetworkConfig``'s defaults; ``{}`` where the card cannot be read (the run's own check of the
+    init model then says why)."""
+    from lumimvs.model.network import read_model_card, resolve_model_dir
+
+    try:
+        have = read_model_card(resolve_model_dir(spec)).get("config") or {}
+    except (LumimvsError, OSError):
+        return {}
+    default = {f.name: f.default for f in dataclasses.fields(NetworkConfig)}
+    return {k: have[k] for k in ("m_sensitive", "m_insensitive", "branch") if k in have and have[k] != default[k]}
 
 
 def _split(steps: int, branch: str, init) -> dict[str, int]:

@@ -406,3 +406,18 @@ def test_evaluate_model_generated_options_same_as_before(argv, sampling, noise, 
     assert got["sampling"] == SamplingConfig(**sampling)
     assert got["sensor_noise"] == (None if noise is None else SensorNoiseConfig(**noise))
     assert capsys.readouterr().out.strip() == printed
+
+
+def test_a_fine_tune_takes_its_init_models_measurement_split(tmp_path):
+    """A 5 + 5 model fine-tuned without --m-sensitive / --m-insensitive: the run takes the split from the
+    init model's card (before, the defaults' 3 + 5 made the run refuse its own init model); options
+    given still win, and a split that is not the init model's is refused naming its card."""
+    five = tmp_path / "five"
+    assert main(["train", "--rig", LITE, "--out", str(five), *QUICK, "--m-sensitive", "5", "--m-insensitive", "5"]) == 0
+    ft = tmp_path / "ft"
+    assert main(["train", "--rig", LITE, "--out", str(ft), "--init", str(five / "model"), "--steps", "2",
+                 "--eval-batches", "2", "--quiet"]) == 0
+    card = load_model(ft / "model").card
+    assert (card["config"]["m_sensitive"], card["config"]["m_insensitive"]) == (5, 5)
+    assert main(["train", "--rig", LITE, "--out", str(tmp_path / "bad"), "--init", str(five / "model"), "--steps", "2",
+                 "--m-sensitive", "3", "--quiet"]) == 2
