@@ -95,11 +95,14 @@ def read_model_card(directory: str | Path) -> dict[str, Any]:
 def pattern_twins(card: dict[str, Any]) -> list[str]:
     """Weights checksums of the other models known to have the lighting patterns of the model of
     ``card``: the start model of a ``--freeze-patterns`` fine-tune (its patterns stay bit-identical,
-    ``tests/train/test_trainer.py``) and those an averaged model lists (``same_patterns_as``,
-    ``lumimvs.train.averaging``). A model with these patterns reads photos taken with theirs."""
+    ``tests/train/test_trainer.py``) with the start model's own twins (``init_model.pattern_twins``,
+    recorded when the run started: a fine-tune of an average reads its members' photos), and those
+    an averaged model lists (``same_patterns_as``, ``lumimvs.train.averaging``). A model with these
+    patterns reads photos taken with theirs."""
     init = card.get("init_model") or {}
     frozen = bool((card.get("train_config") or {}).get("freeze_patterns"))
-    shas = [init.get("weights_sha256") if frozen else None, *card.get("same_patterns_as", ())]
+    inherited = [init.get("weights_sha256"), *(init.get("pattern_twins") or ())] if frozen else []
+    shas = [*inherited, *card.get("same_patterns_as", ())]
     return [sha for sha in dict.fromkeys(shas) if isinstance(sha, str)]
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 from lumimvs.errors import FormatError
+from lumimvs.model.model_files import pattern_twins
 from lumimvs.model.network import FeatureNet, NetworkConfig, load_model, read_model_card, resolve_model_dir
 
 
@@ -22,7 +23,9 @@ def init_record(spec: str, netcfg: NetworkConfig) -> dict[str, Any]:
     if diff:
         raise FormatError(folder / "model.json", "config", "its network is not this run's ("
                           + "; ".join(f"{k}: {have.get(k)!r} there, {want[k]!r} here" for k in diff[:4]) + ")")
-    return {"model": str(spec), **{key: card.get(key) for key in ("weights_sha256", "steps", "heldout_loss", "trained")}}
+    twins = {"pattern_twins": pattern_twins(card)} if pattern_twins(card) else {}  # what its patterns read (pattern_twins)
+    return {"model": str(spec), **{key: card.get(key) for key in ("weights_sha256", "steps", "heldout_loss", "trained")},
+            **twins}
 
 
 def load_init(net: FeatureNet, spec: str, record: dict[str, Any]) -> None:

@@ -122,6 +122,33 @@ def test_pattern_twins_follow_frozen_fine_tunes_and_averages():
     assert pattern_twins_of([ft, base]) == ["b", "a"]
     assert pattern_twins_of([moved]) == ["c"]          # its start model's patterns were trained on
     assert pattern_twins_of([soup, ft]) == ["d", "b", "e", "a"]
+    # a frozen fine-tune of the soup inherits what the soup's patterns read (init_record records it)
+    ft_of_soup = _net(3)
+    ft_of_soup.card = {**ft_of_soup.card, "weights_sha256": "f", "train_config": {"freeze_patterns": True},
+                       "init_model": {"weights_sha256": "d", "pattern_twins": ["b", "e"]}}
+    assert pattern_twins_of([ft_of_soup]) == ["f", "d", "b", "e"]
+    moved_from_soup = _net(3)
+    moved_from_soup.card = {**ft_of_soup.card, "train_config": {"freeze_patterns": False}}
+    assert pattern_twins_of([moved_from_soup]) == ["f"]
+
+
+def test_a_fine_tune_of_an_average_records_what_its_patterns_read(two_finetunes, tmp_path):
+    """``init_record`` keeps the start model's pattern twins, so a frozen fine-tune of an average reads
+    the photos its members took (as the shipped model 4's fine-tunes read model 3's captures)."""
+    from lumimvs.features.methods.learned import same_patterns_as
+    from lumimvs.model.network import NetworkConfig
+    from lumimvs.train.finetune import init_record
+
+    a_dir, b_dir = two_finetunes
+    assert main(["average-models", str(a_dir), str(b_dir), "--out", str(tmp_path / "soup"), "--batches", "0"]) == 0
+    soup = load_model(tmp_path / "soup")
+    record = init_record(str(tmp_path / "soup"), NetworkConfig.from_dict(soup.card["config"]))
+    a = load_model(a_dir)
+    assert record["pattern_twins"] == soup.card["same_patterns_as"]
+    card = {"train_config": {"freeze_patterns": True}, "init_model": record}
+    assert same_patterns_as(card, a.card["weights_sha256"])  # the member's photos
+    assert not same_patterns_as({**card, "train_config": {"freeze_patterns": False}}, a.card["weights_sha256"])
+    assert "pattern_twins" not in init_record(str(a_dir), NetworkConfig.from_dict(a.card["config"]))
 
 
 def test_average_models_command(two_finetunes, tmp_path, capsys):
