@@ -151,10 +151,9 @@ def train_config(out: Path, *, resume: bool = False, preset: str | None = None, 
     branch = network.get("branch")
     if not resume and branch in ("sensitive", "insensitive"):
         net.setdefault("m_insensitive" if branch == "sensitive" else "m_sensitive", 0)
-    d["network"] = net or None
     if "init" in fields and not resume:  # a fine-tune's network is its init model's, unless the options say otherwise
         net = {**_init_network_shape(fields["init"]), **net}
-        d["network"] = net or None
+    d["network"] = net or None
     if "init" in fields:  # before the split: a fine-tune's --steps all go to the joint phase
         d["init"] = fields["init"]
         if steps is None:  # and so do the default steps: a phase not given does not pre-train a branch again

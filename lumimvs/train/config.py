@@ -72,8 +72,8 @@ class TrainConfig:
     """Weight of the local-consistency term (``lumimvs.model.loss.consistency_loss``) beside ``L_main``
     in the joint phase: each step also draws ``consistency_clusters`` clusters of neighbouring points
     and asks their features to differ from each other alike in both views, which is what the stereo's
-    NCC compares over a window (0 = off, the paper's loss; docs/results.md, "The bias is in the cost
-    at the true plane")."""
+    NCC compares over a window (0 = off, the paper's loss; docs/results.md, "A local-consistency term
+    in training")."""
 
     consistency_clusters: int = bounded(4, POSITIVE_INT)
     """Clusters per step of the consistency term."""

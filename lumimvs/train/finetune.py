@@ -23,9 +23,9 @@ def init_record(spec: str, netcfg: NetworkConfig) -> dict[str, Any]:
     if diff:
         raise FormatError(folder / "model.json", "config", "its network is not this run's ("
                           + "; ".join(f"{k}: {have.get(k)!r} there, {want[k]!r} here" for k in diff[:4]) + ")")
-    twins = {"pattern_twins": pattern_twins(card)} if pattern_twins(card) else {}  # what its patterns read (pattern_twins)
+    twins = pattern_twins(card)  # the photos its patterns read, which a frozen fine-tune of it reads too
     return {"model": str(spec), **{key: card.get(key) for key in ("weights_sha256", "steps", "heldout_loss", "trained")},
-            **twins}
+            **({"pattern_twins": twins} if twins else {})}
 
 
 def load_init(net: FeatureNet, spec: str, record: dict[str, Any]) -> None:
