@@ -99,7 +99,8 @@ def signed_field(costs: np.ndarray, y, x, gt_depth: np.ndarray, gt_normal_cam: n
     offset; ``signed`` is the lowest-cost offset's displacement along the true outward normal (mm,
     + outside), what ``lumimvs.evaluate.error_field`` measures on a reconstruction. The plane moves
     along the camera axis, so the pixel's point moves by ``offset * ray`` (``ray`` with unit z),
-    which is ``offset * (ray . n)`` along the normal ``n``."""
+    which is ``offset * (ray . n)`` along the normal ``n``. How well it predicts a reconstruction's
+    bias: docs/results.md, "The bias is in the cost at the true plane"."""
     K = np.asarray(K, np.float64)
     T = np.asarray(cam_from_object, np.float64)
     costs = np.asarray(costs, np.float64)

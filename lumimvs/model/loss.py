@@ -71,7 +71,8 @@ def consistency_loss(h1: torch.Tensor, h2: torch.Tensor, eps: float = 1e-12) -> 
     ``D = h - mean over the cluster``; the term is ``|D1 - D2|^2 / (|D1|^2 + |D2|^2)``, averaged over
     the clusters: 0 when the features within a cluster differ in the same way in both views (a window
     of them correlates alike), 2 when the differences are opposite. A feature offset shared by a
-    cluster costs nothing (the NCC ignores it too), nor does a scale common to both views."""
+    cluster costs nothing (the NCC ignores it too), nor does a scale common to both views. What it
+    does in training: docs/results.md, "A local-consistency term in training"."""
     d1 = h1 - h1.mean(dim=1, keepdim=True)
     d2 = h2 - h2.mean(dim=1, keepdim=True)
     num = (d1 - d2).pow(2).sum(dim=(1, 2))
